@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Set up (idempotent) and run the whole test suite. Usage: bash scripts/test.sh [pytest args]
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$ROOT/scripts/setup_env.sh"
+cd "$ROOT"
+# Reinstall the package itself (cheap, no deps) so the installed copy matches the tree.
+"$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --force-reinstall "$ROOT" >/dev/null
+export ROS_LOG_DIR="$(mktemp -d)/ros_log"
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 90) + 10 ))}"
+exec "$VENV/bin/python" -m pytest -q -p no:cacheprovider "$@" tests
