@@ -1,0 +1,254 @@
+"""``grasp_client``: try a running ``grasp_node`` on your own mesh or cloud file.
+
+    grasp_client --object mug.ply [--scale S] [--frame F] [--direction X Y Z]
+                 [--root-distance M] [--shape B1 ... B10] [--num N] [--seed K]
+                 [--timeout S] [--out-dir DIR] [--ros-args -r __ns:=/robot ...]
+
+Loads the object (``core.objects.load_object``), publishes it as a PointCloud2 on
+``object_cloud`` (reliable, transient-local, republished every 0.5 s until answered), sends one
+request on ``grasp_request``, waits (bounded by ``--timeout``) for its ``grasp/result`` and writes
+into ``--out-dir``: ``result.json`` (the node's answer), ``grasp.npz`` (the ``dcgrasp generate``
+format, rebuilt from the result with the hand model) and ``grasp.png`` (the best grasp on the
+object). Exit status 0 on an ``ok`` result, 1 on an ``error`` result, 2 on a timeout.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+RETRY_CODES = ('no_cloud', 'busy')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='grasp_client', description=__doc__.splitlines()[0])
+    p.add_argument('--object', required=True, metavar='FILE',
+                   help='mesh (.obj/.ply/.stl/.glb) or cloud (.ply/.npy) in metres')
+    p.add_argument('--scale', type=float, default=1.0, help='scale about the file origin')
+    p.add_argument('--frame', default='object', help='frame_id of the published cloud')
+    p.add_argument('--direction', type=float, nargs=3, metavar=('X', 'Y', 'Z'),
+                   help='hand direction in the object frame (default: sampled)')
+    p.add_argument('--root-distance', type=float, metavar='M',
+                   help='wrist to object distance in metres, 0.0-0.3 (default: sampled)')
+    p.add_argument('--shape', type=float, nargs=10, metavar='B', help='10 betas (default: sampled)')
+    p.add_argument('--num', type=int, default=None, help="grasps (default: the node's num_samples)")
+    p.add_argument('--seed', type=int, default=None, help='seed for reproducible grasps')
+    p.add_argument('--num-points', type=int, default=2048, help='points sampled from a mesh')
+    p.add_argument('--timeout', type=float, default=120.0, help='seconds to wait for the result')
+    p.add_argument('--out-dir', default='out/client', help='where the outputs are written')
+    p.add_argument('--request-id', default=None, help='default: a random id')
+    p.add_argument('--hand-model', default='builtin',
+                   help="hand model used to rebuild the meshes (the node's hand_model)")
+    p.add_argument('--no-render', action='store_true', help='skip grasp.png')
+    return p
+
+
+def make_request(args) -> dict:
+    req = {'request_id': args.request_id or f'grasp_client-{uuid.uuid4().hex[:8]}'}
+    if args.direction is not None:
+        req['direction'] = list(args.direction)
+    if args.root_distance is not None:
+        req['root_distance'] = args.root_distance
+    if args.shape is not None:
+        req['shape'] = list(args.shape)
+    if args.num is not None:
+        req['num_samples'] = args.num
+    if args.seed is not None:
+        req['seed'] = args.seed
+    return req
+
+
+def result_to_npz_dict(result: dict, hand) -> dict[str, np.ndarray]:
+    """The CLI's .npz arrays (``core.pipeline.to_npz_dict``) rebuilt from a ``grasp/result``
+    JSON: meshes from the hand model's forward pass, everything else from the JSON."""
+    import torch
+    from dcgrasp_ros.core.pipeline import GraspResult, to_npz_dict
+    grasps = result['grasps']
+    if not grasps:
+        raise ValueError('result has no grasps')
+
+    def stack(key, dtype=np.float32):
+        return np.asarray([g[key] for g in grasps], dtype=dtype)
+
+    def forward(t, p, s):
+        with torch.no_grad():
+            out = hand(torch.as_tensor(t, dtype=hand.dtype), torch.as_tensor(p, dtype=hand.dtype),
+                       torch.as_tensor(s, dtype=hand.dtype))
+        return out.vertices.cpu().numpy().astype(np.float32)  # (N, S, 3) metres
+
+    translation, pose, shape = stack('translation'), stack('pose'), stack('shape')
+    has_init = all('init_translation' in g and 'init_pose' in g for g in grasps)
+    init_t = stack('init_translation') if has_init else translation
+    init_p = stack('init_pose') if has_init else pose
+    req_d = result.get('requested_direction')
+    req_r = result.get('requested_root_distance')
+    gr = GraspResult(
+        hand_vertices=forward(translation, pose, shape),
+        init_hand_vertices=forward(init_t, init_p, shape),
+        hand_faces=hand.faces.cpu().numpy().astype(np.int64),
+        root=stack('root'), direction=stack('direction'), translation=translation, pose=pose,
+        shape=shape, joint_positions=stack('joint_positions'), keypoints=stack('keypoints'),
+        distance_profile=stack('distance_profile') if all('distance_profile' in g for g in grasps)
+        else np.zeros((len(grasps), 0), np.float32),
+        requested_direction=np.asarray(req_d if req_d is not None else [np.nan] * 3, np.float32),
+        requested_root_distance=float('nan') if req_r is None else float(req_r),
+        sampled_controls={k: v for k, v in (result.get('sampled_controls') or {}).items()},
+        metrics=[{k: (np.nan if v is None else v) for k, v in g['metrics'].items()}
+                 for g in grasps],
+        best_index=int(result.get('best_index') or 0),
+        timings={k: float(v) for k, v in (result.get('timings') or {}).items()},
+        generator=str(result.get('generator') or ''),
+        init_translation=init_t, init_pose=init_p,
+        joint_names=tuple(result.get('joint_names') or hand.joint_names),
+        joint_position_names=tuple(result.get('joint_position_names') or ()),
+        direction_vertex_ids=hand.direction_vertex_ids.cpu().numpy().astype(np.int64),
+        profile_vertex_ids=hand.profile_vertex_ids.cpu().numpy().astype(np.int64),
+        seed=int(result.get('seed') or 0),
+    )
+    return to_npz_dict(gr)
+
+
+def write_outputs(out_dir: Path, result: dict, obj, hand, render: bool = True) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / 'result.json']
+    paths[0].write_text(json.dumps(result, indent=1))
+    if result.get('status') != 'ok':
+        return paths
+    arrays = result_to_npz_dict(result, hand)
+    np.savez(out_dir / 'grasp.npz', **arrays)
+    paths.append(out_dir / 'grasp.npz')
+    if render:
+        from dcgrasp_ros.core.render import render_scene
+        best = int(arrays['best_index'])
+        meshes = []
+        if getattr(obj, 'mesh', None) is not None:
+            meshes.append((np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces),
+                           (0.62, 0.66, 0.72)))
+        meshes.append((arrays['hand_vertices'][best], arrays['hand_faces'], (0.93, 0.72, 0.60)))
+        png = render_scene(out_dir / 'grasp.png', meshes,
+                           points=None if meshes[:-1] else obj.points,
+                           views=((20.0, -60.0), (20.0, 30.0), (70.0, -90.0)),
+                           titles=[f'best grasp #{best}', 'side', 'top'])
+        paths.append(Path(png))
+    return paths
+
+
+def main(argv=None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.utilities import remove_ros_args
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import String
+
+    from dcgrasp_ros.conversions import arrays_to_pointcloud2
+
+    argv = sys.argv if argv is None else ['grasp_client'] + list(argv)
+    args = build_parser().parse_args(remove_ros_args(argv)[1:])
+    if args.timeout <= 0:
+        print('grasp_client: --timeout must be > 0 seconds', file=sys.stderr)
+        return 2
+    from dcgrasp_ros.core.objects import load_object
+    try:
+        obj = load_object(args.object, scale=args.scale, num_points=args.num_points)
+    except (OSError, ValueError) as exc:
+        print(f'grasp_client: cannot load {args.object}: {exc}', file=sys.stderr)
+        return 2
+    request = make_request(args)
+    rid = request['request_id']
+
+    rclpy.init(args=argv)
+    node = rclpy.create_node('grasp_client')
+    log = node.get_logger()
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    reliable = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    cloud_pub = node.create_publisher(PointCloud2, 'object_cloud', latched)
+    req_pub = node.create_publisher(String, 'grasp_request', reliable)
+    answer: dict = {}
+
+    def on_result(msg):
+        try:
+            res = json.loads(msg.data)
+        except ValueError:
+            return
+        if res.get('request_id') == rid:
+            answer.setdefault('results', []).append(res)
+
+    node.create_subscription(String, 'grasp/result', on_result, reliable)
+    cloud_msg = arrays_to_pointcloud2(obj.points, obj.normals, frame_id=args.frame,
+                                      stamp=node.get_clock().now().to_msg())
+    code = 2
+    deadline = time.monotonic() + args.timeout
+    try:
+        topic = node.resolve_topic_name('grasp_request')
+        log.info(f'waiting for a grasp node on {topic} ...')
+        while time.monotonic() < deadline and not (
+                req_pub.get_subscription_count() and cloud_pub.get_subscription_count()
+                and node.count_publishers(node.resolve_topic_name('grasp/result'))):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        last_cloud = 0.0
+        sent_at = None
+        while time.monotonic() < deadline:
+            now = time.monotonic()
+            if now - last_cloud > 0.5:  # keep the node's cloud fresh until answered
+                cloud_pub.publish(cloud_msg)
+                last_cloud = now
+                if sent_at is None:
+                    sent_at = now + 0.3  # give the cloud a head start
+            if sent_at is not None and now >= sent_at and 'sent' not in answer:
+                req_pub.publish(String(data=json.dumps(request)))
+                answer['sent'] = now
+                log.info(f'request {rid} sent ({len(obj.points)} points in {args.frame!r})')
+            rclpy.spin_once(node, timeout_sec=0.05)
+            results = answer.pop('results', [])
+            final = [r for r in results if r.get('error_code') not in RETRY_CODES]
+            if final:
+                res = final[0]
+                res['client_latency_s'] = time.monotonic() - answer['sent']
+                paths = write_outputs(Path(args.out_dir), res, obj, hand=_hand(args, res),
+                                      render=not args.no_render)
+                if res.get('status') == 'ok':
+                    log.info(f'{len(res["grasps"])} grasps, best #{res["best_index"]}, '
+                             f'{res["client_latency_s"]:.2f} s')
+                    code = 0
+                else:
+                    log.error(f'the node answered with an error: {res.get("error")}')
+                    code = 1
+                for p in paths:
+                    print(p)
+                break
+            if results:  # no cloud yet / busy: try again shortly
+                log.info(f'{results[-1].get("error_code")}: retrying')
+                answer.pop('sent', None)
+                sent_at = time.monotonic() + 0.5
+        else:
+            log.error(f'no result for {rid} within {args.timeout:g} s; is grasp_node running '
+                      f'(topic {topic})?')
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _hand(args, result):
+    if result.get('status') != 'ok':
+        return None
+    from dcgrasp_ros.core.hand_model import load_hand_model
+    hand = load_hand_model(None if args.hand_model == 'builtin' else args.hand_model)
+    if result.get('hand_id') and result['hand_id'] != hand.hand_id:
+        print(f"grasp_client: warning: the node used hand {result['hand_id']!r}, rebuilding with "
+              f"{hand.hand_id!r} (pass --hand-model)", file=sys.stderr)
+    return hand
+
+
+if __name__ == '__main__':
+    sys.exit(main())

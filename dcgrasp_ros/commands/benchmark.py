@@ -1,0 +1,118 @@
+"""`dcgrasp benchmark`: the paper's evaluation protocol (Tables 1-4, ablation) and the speed
+protocol, written to one JSON and, optionally, into BENCHMARKS.md beside the paper's numbers.
+
+    dcgrasp benchmark --quick                       # minutes: CI-sized check of everything
+    dcgrasp benchmark --update-benchmarks-md BENCHMARKS.md   # full protocol (about 2 h, 2-core CPU)
+    dcgrasp benchmark --report-only out/benchmark/benchmark.json --update-benchmarks-md BENCHMARKS.md
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+import shlex
+import sys
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser('benchmark', help="Run the paper's evaluation protocol and the speed protocol.",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--quick', action='store_true',
+                   help='small preset (1 object per group, 2 scales, 4 samples): minutes, for CI and tests')
+    p.add_argument('--out', default='out/benchmark', help='output directory (benchmark.json, records, gallery)')
+    p.add_argument('--checkpoint', default=None,
+                   help='diffusion checkpoint directory (default: the shipped dcgrasp_ros/weights/dcgrasp)')
+    p.add_argument('--baseline-checkpoint', default=None,
+                   help='pose-only baseline checkpoint (default: the shipped dcgrasp_ros/weights/baseline)')
+    p.add_argument('--samples', type=int, default=None,
+                   help='samples per object and scale (and per study cell); default 64 (paper), 4 with --quick')
+    p.add_argument('--samples-per-request', type=int, default=None,
+                   help='grasps per control set / pipeline request (default 8; 4 with --quick)')
+    p.add_argument('--time-budget-min', type=float, default=None,
+                   help='full preset: reduce samples to fit this many minutes (default 120; 0 = never reduce)')
+    p.add_argument('--skip-speed', action='store_true', help='skip the speed protocol')
+    p.add_argument('--skip-quality', action='store_true', help='skip the quality protocol (tables)')
+    p.add_argument('--device', default='cpu', help='cpu or cuda[:N]')
+    p.add_argument('--seed', type=int, default=0, help='base seed of every stream (default 0)')
+    p.add_argument('--update-benchmarks-md', default=None, metavar='BENCHMARKS.md',
+                   help='rewrite the generated regions of this file (other sections are kept)')
+    p.add_argument('--figures', default=None,
+                   help='directory for the PNGs (default docs/benchmark next to BENCHMARKS.md, '
+                        'else OUT/figures)')
+    p.add_argument('--paper-tables', default=None, help="the paper's tables as JSON (default: search)")
+    p.add_argument('--report-only', default=None, metavar='JSON',
+                   help='do not run anything: regenerate the report from this benchmark.json')
+    p.add_argument('--no-progress', action='store_true', help='no progress bars')
+    return p
+
+
+def _device(name: str) -> str:
+    if name != 'cpu' and not name.startswith('cuda'):
+        raise ValueError(f'--device {name!r}: expected cpu or cuda[:N]')
+    if name.startswith('cuda'):
+        import torch
+        if not torch.cuda.is_available():
+            raise ValueError(f'--device {name}: CUDA is not available on this machine; use --device cpu')
+    return name
+
+
+def run(args) -> int:
+    from dcgrasp_ros.core import benchmark as bm
+    from dcgrasp_ros.core import benchmark_report as report
+
+    md = Path(args.update_benchmarks_md) if args.update_benchmarks_md else None
+    if args.figures:
+        figures = Path(args.figures)
+    elif md is not None:
+        figures = md.resolve().parent / 'docs' / 'benchmark'
+    else:
+        figures = Path(args.out) / 'figures'
+    if args.report_only:
+        out = report.generate_report(Path(args.report_only), benchmarks_md=md, figures_dir=figures,
+                                     paper_tables=args.paper_tables)
+        if md is None:
+            for text in out['sections'].values():
+                print(text)
+        else:
+            print(f'[benchmark] updated {md}')
+        return 0
+    if args.skip_quality and args.skip_speed:
+        print('dcgrasp benchmark: --skip-quality and --skip-speed leave nothing to run', file=sys.stderr)
+        return 2
+    try:
+        device = _device(args.device)
+        cfg = bm.quick_config() if args.quick else bm.full_config()
+        changes = {'seed': int(args.seed)}
+        if args.samples is not None:
+            if args.samples < 1:
+                raise ValueError(f'--samples {args.samples}: expected >= 1')
+            changes.update(samples_per_cell=args.samples, study_samples=args.samples,
+                           ablation_samples=min(cfg.ablation_samples, args.samples))
+        if args.samples_per_request is not None:
+            if args.samples_per_request < 1:
+                raise ValueError(f'--samples-per-request {args.samples_per_request}: expected >= 1')
+            changes['samples_per_request'] = args.samples_per_request
+        if args.time_budget_min is not None:
+            changes['time_budget_s'] = args.time_budget_min * 60.0 if args.time_budget_min > 0 else None
+        cfg = replace(cfg, **changes)
+        runner = bm.BenchmarkRunner(
+            cfg, checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint, device=device,
+            out_dir=args.out, progress=not args.no_progress,
+            command_line='dcgrasp ' + ' '.join(shlex.quote(a) for a in sys.argv[1:])
+            if sys.argv and sys.argv[0].endswith('dcgrasp') else 'dcgrasp benchmark'
+            + (' --quick' if args.quick else ''),
+            samples_explicit=args.samples is not None)
+        runner.run(skip_quality=args.skip_quality, skip_speed=args.skip_speed)
+    except ValueError as e:
+        print(f'dcgrasp benchmark: {e}', file=sys.stderr)
+        return 2
+    json_path = Path(args.out) / 'benchmark.json'
+    out = report.generate_report(json_path, benchmarks_md=md, figures_dir=figures,
+                                 paper_tables=args.paper_tables)
+    if md is not None:
+        print(f'[benchmark] updated {md}; figures in {figures}')
+    else:
+        report_md = Path(args.out) / 'report.md'
+        report_md.write_text('\n'.join(out['sections'].values()))
+        print(f'[benchmark] report in {report_md}; figures in {figures}')
+    return 0

@@ -1,0 +1,545 @@
+"""The ROS-free grasp pipeline: object cloud + controls -> refined grasps (paper Fig. 2).
+
+:meth:`GraspPipeline.generate` runs, for one request,
+
+1. **preprocess**: validate the request; ``geometry.clean_cloud``; normals estimated when
+   missing (``geometry.estimate_normals``); farthest-point downsampling to ``max_points``;
+   the cloud is centred at its bounding-box centre (the object-centric frame of the model and
+   the BPS); missing controls are sampled (see :class:`GraspRequest`).
+2. **sampling**: N candidates ``(D_hat, gamma_hat, theta_hat)`` from the diffusion sampler
+   (3-branch guidance, DDIM) when a checkpoint is available (``generator = "diffusion"``);
+   otherwise the refinement-only path (``generator = "placement"``): ``placement.place_hand``
+   candidates, and as target profile the placed hand's own profile pulled towards contact,
+   ``D_hat = max(D_placed - placement_contact_offset_m, 0)``.
+3. **refinement** (paper Sec. 3.3, ``refinement.refine``): target profile = the generated
+   profile, target root distance = the requested one.
+4. **metrics** per grasp (see :data:`METRIC_KEYS`) and the best grasp (see
+   :func:`select_best`).
+
+Everything in :class:`GraspResult` is in the caller's cloud frame (the internal centring is
+undone), numpy float32, metres / radians.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import geometry
+from .constants import JOINT_NAMES, NUM_BETAS, NUM_JOINTS
+from .hand_model import hand_direction, load_hand_model
+from .placement import place_hand
+from .refinement import RefinementConfig, refine
+
+__all__ = ['GraspRequest', 'PipelineConfig', 'GraspResult', 'GraspPipeline', 'to_npz_dict',
+           'select_best', 'DEFAULT_CHECKPOINT', 'METRIC_KEYS', 'ROOT_DISTANCE_RANGE',
+           'SAMPLED_ROOT_DISTANCE_RANGE', 'MAX_ABS_BETA', 'MAX_SAMPLES', 'NO_CHECKPOINT',
+           'joint_position_names', 'NPZ_KEYS']
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / 'weights' / 'dcgrasp'
+"""The shipped diffusion checkpoint (used when ``PipelineConfig.checkpoint`` is None)."""
+NO_CHECKPOINT = 'none'
+"""``PipelineConfig.checkpoint`` value that forces the refinement-only (placement) path."""
+ROOT_DISTANCE_RANGE = (0.0, 0.3)
+"""Accepted requested root distance, metres: 0 < r <= 0.3."""
+SAMPLED_ROOT_DISTANCE_RANGE = (0.05, 0.11)
+"""A missing root distance is drawn from U[0.05, 0.11] m."""
+MAX_ABS_BETA = 5.0
+"""Accepted |beta_i| of a requested shape (a missing shape is drawn from N(0, I), clipped)."""
+MAX_SAMPLES = 64
+CONTACT_THRESHOLD_M = 0.01
+"""A grasp is in contact when a hand vertex lies within 1 cm of the object (paper F-Con)."""
+METRIC_KEYS = ('max_penetration_m', 'in_contact', 'contact_ratio', 'root_distance_m',
+               'root_distance_error_m', 'angle_error_deg', 'profile_error_m', 'failed',
+               'converged', 'init_max_penetration_m', 'init_profile_error_m',
+               'init_root_distance_error_m', 'init_angle_error_deg')
+"""Per-grasp metrics in ``GraspResult.metrics`` (floats / bools):
+
+* ``max_penetration_m``: deepest hand vertex inside the object (normal-signed distance to the
+  nearest object point, paper Sec. 3.1), >= 0;
+* ``in_contact``: some hand vertex within 1 cm of the surface; ``contact_ratio``: share of
+  the hand vertices within 1 cm (V-Con);
+* ``root_distance_m`` achieved r; ``root_distance_error_m`` = |r - r_requested|;
+* ``angle_error_deg``: angle between the requested and the achieved hand direction;
+* ``profile_error_m``: weighted RMS profile error sqrt(L_ge) against the target profile;
+* ``failed`` / ``converged``: from the refinement; ``init_*``: the same before refinement.
+"""
+NPZ_KEYS = ('hand_vertices', 'init_hand_vertices', 'hand_faces', 'root', 'direction',
+            'direction_vertex_ids', 'translation', 'pose', 'shape', 'joint_names',
+            'joint_position_names', 'joint_positions', 'distance_profile', 'profile_vertex_ids',
+            'requested_direction', 'requested_root_distance', 'keypoints', 'init_translation',
+            'init_pose', 'best_index', 'generator', 'seed')
+"""Keys written by :func:`to_npz_dict` (plus ``metric_<name> (N,)`` and ``timing_<stage>``)."""
+
+
+def joint_position_names() -> tuple[str, ...]:
+    """Names of the ``joint_positions`` columns: ``<joint>_x/_y/_z`` for the 16 joints in MANO
+    order, i.e. ``joint_positions = pose.reshape(N, 48)`` (axis-angle components, radians;
+    column 0-2 the global orientation, the rest the local joint rotations)."""
+    return tuple(f'{n}_{a}' for n in JOINT_NAMES for a in 'xyz')
+
+
+# --------------------------------------------------------------------------------------------
+# request / config / result
+
+
+def _finite_vector(x, name: str, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(x, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be {n} numbers, got {x!r}') from None
+    if arr.size != n:
+        raise ValueError(f'{name} must have length {n}, got length {arr.size}')
+    if not np.isfinite(arr).all():
+        raise ValueError(f'{name} must be finite, got {arr.tolist()}')
+    return arr
+
+
+@dataclass(frozen=True)
+class GraspRequest:
+    """Controls of one request; ``None`` means "sample it" (recorded in ``sampled_controls``).
+
+    * ``direction (3,)``: where the hand points (any non-zero finite vector; normalised).
+      Missing: uniform on the unit sphere.
+    * ``root_distance`` metres in (0, 0.3]. Missing: U[0.05, 0.11] m.
+    * ``shape (10,)`` betas with |beta_i| <= 5. Missing: N(0, I) (clipped to +-5).
+    * ``num_samples`` in 1..64; ``seed``: int >= 0 (None: a fresh seed, recorded).
+    """
+
+    direction: Any = None
+    root_distance: float | None = None
+    shape: Any = None
+    num_samples: int = 8
+    seed: int | None = None
+
+    def __post_init__(self):
+        if self.direction is not None:
+            d = _finite_vector(self.direction, 'direction', 3)
+            norm = float(np.linalg.norm(d))
+            if norm < 1e-9:
+                raise ValueError(f'direction must be non-zero (norm > 1e-9), got {d.tolist()}')
+            object.__setattr__(self, 'direction', d / norm)
+        if self.root_distance is not None:
+            try:
+                r = float(self.root_distance)
+            except (TypeError, ValueError):
+                raise ValueError(f'root_distance must be a number of metres, got '
+                                 f'{self.root_distance!r}') from None
+            lo, hi = ROOT_DISTANCE_RANGE
+            if not (math.isfinite(r) and lo < r <= hi):
+                raise ValueError(f'root_distance={r!r} m is out of range; accepted: '
+                                 f'{lo} < r <= {hi} m')
+            object.__setattr__(self, 'root_distance', r)
+        if self.shape is not None:
+            b = _finite_vector(self.shape, 'shape', NUM_BETAS)
+            if np.abs(b).max() > MAX_ABS_BETA:
+                raise ValueError(f'shape values must satisfy |beta_i| <= {MAX_ABS_BETA}, got '
+                                 f'max |beta| = {np.abs(b).max():.3g}; accepted: '
+                                 f'[-{MAX_ABS_BETA}, {MAX_ABS_BETA}]')
+            object.__setattr__(self, 'shape', b)
+        n = self.num_samples
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_SAMPLES:
+            raise ValueError(f'num_samples={n!r} is out of range; accepted: integer in '
+                             f'[1, {MAX_SAMPLES}]')
+        object.__setattr__(self, 'num_samples', int(n))
+        s = self.seed
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer))
+                              or not 0 <= int(s) < 2 ** 63):
+            raise ValueError(f'seed={s!r} must be None or an integer in [0, 2^63)')
+        if s is not None:
+            object.__setattr__(self, 'seed', int(s))
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Configuration of :class:`GraspPipeline` (the ROS parameters are its dotted paths)."""
+
+    checkpoint: str | None = None
+    """Diffusion checkpoint directory; None = the shipped weights (dcgrasp_ros/weights/dcgrasp)
+    when present, else the refinement-only path; 'none' forces the refinement-only path."""
+    hand_model: str = 'builtin'
+    """Hand model: 'builtin' (the open hand) or a path to MANO_RIGHT.pkl / .npz."""
+    device: str = 'cpu'
+    """Torch device: 'cpu' or 'cuda[:N]'."""
+    ddim_steps: int = 10
+    """DDIM sampling steps."""
+    eta: float = 0.0
+    """DDIM eta (0 = deterministic)."""
+    guidance_shape: float = 1.5
+    """Classifier-free guidance scale lambda_shape (paper Eq. 8)."""
+    guidance_pose: float = 2.0
+    """Classifier-free guidance scale lambda_pose (paper Eq. 8)."""
+    dp_guidance: bool = True
+    """Distance-Profile guidance during denoising."""
+    refinement: RefinementConfig = field(default_factory=RefinementConfig)
+    """Grasp energy-based refinement (paper Sec. 3.3)."""
+    max_points: int = 2048
+    """Object points the model and refinement see (farthest point sampling)."""
+    placement_contact_offset_m: float = 0.01
+    """Refinement-only path: target profile = max(placed profile - offset, 0)."""
+    placement_finger_flex: float = 0.25
+    """Refinement-only path: finger flexion of the placed hand (0 flat, 1 fist)."""
+
+    def __post_init__(self):
+        if self.checkpoint is not None and not isinstance(self.checkpoint, (str, Path)):
+            raise ValueError(f'checkpoint must be a path string or None, got {self.checkpoint!r}')
+        if self.checkpoint is not None and str(self.checkpoint) == '':
+            object.__setattr__(self, 'checkpoint', None)
+        if not isinstance(self.hand_model, (str, Path)) or not str(self.hand_model):
+            raise ValueError(f'hand_model must be "builtin" or a path, got {self.hand_model!r}')
+        if not isinstance(self.device, str) or not (self.device == 'cpu'
+                                                    or self.device.startswith('cuda')):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+        if isinstance(self.ddim_steps, bool) or not isinstance(self.ddim_steps, int) \
+                or not 1 <= self.ddim_steps <= 1000:
+            raise ValueError(f'ddim_steps={self.ddim_steps!r}; accepted: integer in [1, 1000]')
+        for name, lo, hi in (('eta', 0.0, 1.0), ('guidance_shape', 0.0, 50.0),
+                             ('guidance_pose', 0.0, 50.0), ('placement_contact_offset_m', 0.0, 0.1),
+                             ('placement_finger_flex', 0.0, 1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise ValueError(f'{name}={v!r}; accepted: number in [{lo}, {hi}]')
+        if not isinstance(self.dp_guidance, bool):
+            raise ValueError(f'dp_guidance must be a bool, got {self.dp_guidance!r}')
+        if not isinstance(self.refinement, RefinementConfig):
+            raise ValueError(f'refinement must be a RefinementConfig, got '
+                             f'{type(self.refinement).__name__}')
+        if isinstance(self.max_points, bool) or not isinstance(self.max_points, int) \
+                or not 32 <= self.max_points <= 100000:
+            raise ValueError(f'max_points={self.max_points!r}; accepted: integer in [32, 100000]')
+
+
+@dataclass
+class GraspResult:
+    """N grasps for one request, in the caller's cloud frame (numpy, metres / radians).
+
+    Arrays: ``hand_vertices`` / ``init_hand_vertices (N, S, 3)`` (refined / candidates),
+    ``hand_faces (F, 3)``, ``root (N, 3)`` (joint 0), ``direction (N, 3)`` (achieved),
+    ``translation (N, 3)``, ``pose (N, 16, 3)`` (axis-angle, pose[:, 0] global),
+    ``shape (N, 10)``, ``joint_positions (N, 48)`` (= pose flattened, column names
+    ``joint_position_names``), ``keypoints (N, 21, 3)``, ``distance_profile (N, k)`` (the
+    generated target profile), ``requested_direction (3,)``, ``requested_root_distance``.
+    ``sampled_controls``: the controls that were drawn (and the seed); ``metrics``: one dict per
+    grasp (keys :data:`METRIC_KEYS`); ``timings`` seconds per stage.
+    """
+
+    hand_vertices: np.ndarray
+    init_hand_vertices: np.ndarray
+    hand_faces: np.ndarray
+    root: np.ndarray
+    direction: np.ndarray
+    translation: np.ndarray
+    pose: np.ndarray
+    shape: np.ndarray
+    joint_positions: np.ndarray
+    keypoints: np.ndarray
+    distance_profile: np.ndarray
+    requested_direction: np.ndarray
+    requested_root_distance: float
+    sampled_controls: dict
+    metrics: list
+    best_index: int
+    timings: dict
+    generator: str = 'placement'
+    """'diffusion' (sampler candidates) or 'placement' (refinement-only path)."""
+    init_translation: np.ndarray | None = None
+    init_pose: np.ndarray | None = None
+    joint_names: tuple = JOINT_NAMES
+    joint_position_names: tuple = field(default_factory=joint_position_names)
+    direction_vertex_ids: np.ndarray | None = None
+    profile_vertex_ids: np.ndarray | None = None
+    seed: int = 0
+
+
+def select_best(metrics: list, tau_col: float) -> int:
+    """Best grasp: lowest penetration beyond ``tau_col`` (``max(max_penetration_m - tau_col,
+    0)``), ties (e.g. every clean grasp) broken by the lowest weighted profile error; a grasp
+    without contact ranks after those with contact at equal penetration."""
+    def key(i):
+        m = metrics[i]
+        excess = max(float(m['max_penetration_m']) - tau_col, 0.0)
+        err = float(m['profile_error_m'])
+        return (round(excess, 6), 0 if m['in_contact'] else 1,
+                err if math.isfinite(err) else math.inf, i)
+    return min(range(len(metrics)), key=key)
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _resolve_checkpoint(checkpoint) -> Path | None:
+    if checkpoint is None:
+        return DEFAULT_CHECKPOINT if (DEFAULT_CHECKPOINT / 'config.json').is_file() else None
+    if str(checkpoint).lower() == NO_CHECKPOINT:
+        return None
+    path = Path(checkpoint).expanduser()
+    if not path.is_dir():
+        raise ValueError(f'checkpoint {str(checkpoint)!r} is not a directory; pass a checkpoint '
+                         f'directory (model.safetensors + config.json), None for the shipped '
+                         f'weights, or {NO_CHECKPOINT!r} for the refinement-only path')
+    return path
+
+
+class GraspPipeline:
+    """Object cloud + controls -> N refined grasps. See the module docstring."""
+
+    def __init__(self, config: PipelineConfig = PipelineConfig()):
+        if not isinstance(config, PipelineConfig):
+            raise ValueError(f'config must be a PipelineConfig, got {type(config).__name__}')
+        self.config = config
+        self.device = torch.device(config.device)
+        if self.device.type == 'cuda' and not torch.cuda.is_available():
+            raise ValueError(f"device={config.device!r} but CUDA is not available; use 'cpu'")
+        self.hand = load_hand_model(config.hand_model, device=self.device)
+        self.checkpoint_path = _resolve_checkpoint(config.checkpoint)
+        self.sampler = None
+        if self.checkpoint_path is not None:
+            from .sampler import DiffusionSampler
+            self.sampler = DiffusionSampler.from_checkpoint(
+                str(self.checkpoint_path), **self._sampler_kwargs())
+        self.generator_name = 'diffusion' if self.sampler is not None else 'placement'
+        self._warm_up()
+
+    # -- configuration ----------------------------------------------------------------------
+    def _sampler_kwargs(self) -> dict:
+        import inspect
+        from .sampler import DiffusionSampler
+        sig = inspect.signature(DiffusionSampler.from_checkpoint)
+        kw = {}
+        for name, value in (('hand', self.hand), ('hand_model', self.hand),
+                            ('device', self.device)):
+            if name in sig.parameters and not (name == 'hand_model' and 'hand' in kw):
+                kw[name] = value
+        return kw
+
+    def update_config(self, config: PipelineConfig) -> None:
+        """Apply a new config whose checkpoint, hand model and device are unchanged."""
+        if not isinstance(config, PipelineConfig):
+            raise ValueError(f'config must be a PipelineConfig, got {type(config).__name__}')
+        for name in ('checkpoint', 'hand_model', 'device'):
+            if getattr(config, name) != getattr(self.config, name):
+                raise ValueError(f'{name} cannot change on a running pipeline '
+                                 f'({getattr(self.config, name)!r} -> {getattr(config, name)!r}); '
+                                 f'build a new GraspPipeline')
+        self.config = config
+
+    def _warm_up(self) -> None:
+        """One small request on a synthetic sphere: loads kernels, caches and the model."""
+        rng = np.random.default_rng(0)
+        n = rng.normal(size=(256, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        pts = 0.04 * n
+        self.generate(pts, n, GraspRequest(direction=(1.0, 0.0, 0.0), root_distance=0.08,
+                                           num_samples=1, seed=0),
+                      _refine_iterations=2)
+
+    # -- generation -------------------------------------------------------------------------
+    def generate(self, points, normals, request: GraspRequest, *,
+                 _refine_iterations: int | None = None) -> GraspResult:
+        """Grasps for ``points (P, 3)`` (+ ``normals (P, 3)`` or None) and ``request``."""
+        t_start = time.perf_counter()
+        if not isinstance(request, GraspRequest):
+            raise ValueError(f'request must be a GraspRequest, got {type(request).__name__}')
+        cfg = self.config
+        hand, dev, dt = self.hand, self.device, self.hand.dtype
+
+        # ---- preprocess
+        pts, nrm = geometry.clean_cloud(np.asarray(points, dtype=np.float64),
+                                        None if normals is None
+                                        else np.asarray(normals, dtype=np.float64))
+        seed = request.seed if request.seed is not None else \
+            int(np.random.SeedSequence().entropy % (2 ** 63))
+        rng = np.random.default_rng(seed)
+        if nrm is None:
+            nrm = geometry.estimate_normals(pts)
+        pts, nrm = geometry.downsample(pts, nrm, cfg.max_points, method='fps',
+                                       generator=np.random.default_rng(seed))
+        pts = np.asarray(pts, dtype=np.float64)
+        nrm = np.asarray(nrm, dtype=np.float64)
+        centre = 0.5 * (pts.min(0) + pts.max(0))                         # (3,) bbox centre
+        pts_c = pts - centre
+        sampled = {'seed': seed}
+        if request.direction is None:
+            d = rng.normal(size=3)
+            d /= max(np.linalg.norm(d), 1e-12)
+            sampled['direction'] = d.tolist()
+        else:
+            d = np.asarray(request.direction, dtype=np.float64)
+        if request.root_distance is None:
+            r = float(rng.uniform(*SAMPLED_ROOT_DISTANCE_RANGE))
+            sampled['root_distance'] = r
+        else:
+            r = float(request.root_distance)
+        if request.shape is None:
+            beta = np.clip(rng.normal(size=NUM_BETAS), -MAX_ABS_BETA, MAX_ABS_BETA)
+            sampled['shape'] = beta.tolist()
+        else:
+            beta = np.asarray(request.shape, dtype=np.float64)
+        N = request.num_samples
+        gen = torch.Generator().manual_seed(seed)
+        P_t = torch.as_tensor(pts_c, dtype=dt, device=dev)               # (P, 3) centred m
+        N_t = torch.as_tensor(nrm, dtype=dt, device=dev)                 # (P, 3)
+        d_t = torch.as_tensor(d, dtype=dt, device=dev).expand(N, 3).contiguous()
+        r_t = torch.full((N,), r, dtype=dt, device=dev)
+        beta_t = torch.as_tensor(beta, dtype=dt, device=dev).expand(N, NUM_BETAS).contiguous()
+        t_pre = time.perf_counter()
+
+        # ---- candidates
+        if self.sampler is not None:
+            trans0, pose0, target = self._sample(P_t, N_t, d_t, r_t, beta_t, gen)
+        else:
+            trans0, pose0 = place_hand(hand, d_t, r_t, beta_t, P_t, N_t,
+                                       finger_flex=cfg.placement_finger_flex, generator=gen)
+            with torch.no_grad():
+                placed = hand(trans0, pose0, beta_t)
+                prof = geometry.distance_profile(placed.vertices, hand.profile_vertex_ids,
+                                                 P_t, N_t)
+            target = (prof - cfg.placement_contact_offset_m).clamp_min(0.0)
+        t_samp = time.perf_counter()
+
+        # ---- refinement
+        rcfg = cfg.refinement if _refine_iterations is None else \
+            cfg.refinement.replace(iterations=_refine_iterations, min_iterations=0)
+        res = refine(hand, trans0, pose0, beta_t, target, r_t, P_t, N_t, config=rcfg,
+                     generator=gen)
+        t_ref = time.perf_counter()
+
+        # ---- metrics
+        with torch.no_grad():
+            init = hand(trans0, pose0, beta_t)
+            final = hand(res.translation, res.pose, beta_t)
+            m_init = self._metrics(init, target, d_t, r_t, P_t, N_t)
+            m_final = self._metrics(final, target, d_t, r_t, P_t, N_t)
+        metrics = []
+        for i in range(N):
+            m = {k: v[i] for k, v in m_final.items()}
+            m.update({'init_' + k: m_init[k][i] for k in ('max_penetration_m', 'profile_error_m',
+                                                          'root_distance_error_m',
+                                                          'angle_error_deg')})
+            m['failed'] = bool(res.failed[i])
+            m['converged'] = bool(res.converged[i])
+            metrics.append(m)
+        best = select_best(metrics, rcfg.tau_col)
+        t_met = time.perf_counter()
+
+        c = torch.as_tensor(centre, dtype=dt, device=dev)
+
+        def np32(x):
+            return x.detach().cpu().numpy().astype(np.float32)
+
+        result = GraspResult(
+            hand_vertices=np32(final.vertices + c),
+            init_hand_vertices=np32(init.vertices + c),
+            hand_faces=hand.faces.detach().cpu().numpy().astype(np.int64),
+            root=np32(final.joints[:, 0] + c),
+            direction=np32(hand_direction(final.vertices, hand)),
+            translation=np32(res.translation + c),
+            pose=np32(res.pose),
+            shape=np32(beta_t),
+            joint_positions=np32(res.pose.reshape(N, NUM_JOINTS * 3)),
+            keypoints=np32(final.keypoints + c),
+            distance_profile=np32(target),
+            requested_direction=d.astype(np.float32),
+            requested_root_distance=float(r),
+            sampled_controls=sampled,
+            metrics=metrics,
+            best_index=int(best),
+            timings={},
+            generator=self.generator_name,
+            init_translation=np32(trans0 + c),
+            init_pose=np32(pose0),
+            joint_names=tuple(hand.joint_names),
+            direction_vertex_ids=hand.direction_vertex_ids.cpu().numpy().astype(np.int64),
+            profile_vertex_ids=hand.profile_vertex_ids.cpu().numpy().astype(np.int64),
+            seed=seed,
+        )
+        t_end = time.perf_counter()
+        result.timings = {'preprocess_s': t_pre - t_start, 'sampling_s': t_samp - t_pre,
+                          'refinement_s': t_ref - t_samp, 'metrics_s': t_met - t_ref,
+                          'total_s': t_end - t_start}
+        return result
+
+    def _sample(self, P_t, N_t, d_t, r_t, beta_t, gen):
+        """Diffusion candidates in the centred frame -> (translation, pose, target profile)."""
+        raise NotImplementedError  # filled in against the sampler's API
+
+    def _metrics(self, out, target, d_t, r_t, P_t, N_t) -> dict:
+        hand = self.hand
+        sd, _ = geometry.signed_distance(out.vertices, P_t, N_t)         # (N, S) metres
+        _, sq = geometry.nearest_neighbor(out.vertices, P_t.expand(out.vertices.shape[0], -1, -1))
+        dist = sq.sqrt()                                                 # (N, S) unsigned
+        pen = (-sd).clamp_min(0).amax(1)
+        contact = dist <= CONTACT_THRESHOLD_M
+        r_ach = geometry.root_distance(out.joints[:, 0], P_t)
+        dirs = hand_direction(out.vertices, hand)
+        cosang = (dirs * d_t).sum(1).clamp(-1.0, 1.0)
+        prof = sd[:, hand.profile_vertex_ids]                            # (N, k)
+        w = torch.exp(-self.config.refinement.delta * target ** 2)
+        perr = torch.sqrt((w * (prof - target) ** 2).sum(1) / (w.sum(1) + 1e-9))
+        cols = {
+            'max_penetration_m': pen, 'in_contact': contact.any(1),
+            'contact_ratio': contact.to(sd.dtype).mean(1), 'root_distance_m': r_ach,
+            'root_distance_error_m': (r_ach - r_t).abs(),
+            'angle_error_deg': torch.rad2deg(torch.acos(cosang)), 'profile_error_m': perr,
+        }
+        out_cols = {}
+        for k, v in cols.items():
+            arr = v.detach().cpu().numpy()
+            out_cols[k] = [bool(x) for x in arr] if arr.dtype == bool else [float(x) for x in arr]
+        return out_cols
+
+    @staticmethod
+    def to_npz_dict(result: GraspResult) -> dict:
+        """The CLI ``.npz`` content of a result (see :func:`to_npz_dict`)."""
+        return to_npz_dict(result)
+
+
+def to_npz_dict(result: GraspResult) -> dict:
+    """Plain numeric / unicode arrays (no pickled objects) for ``numpy.savez``.
+
+    Keys :data:`NPZ_KEYS`, plus ``metric_<name> (N,)`` for every metric, ``timing_<stage>``
+    scalars and ``sampled_<control>`` for the controls that were drawn. ``joint_names (16,)``
+    are the hand's joints in MANO order; ``joint_positions (N, 48)`` is the flattened pose with
+    column names ``joint_position_names (48,)``.
+    """
+    out = {
+        'hand_vertices': np.asarray(result.hand_vertices, np.float32),
+        'init_hand_vertices': np.asarray(result.init_hand_vertices, np.float32),
+        'hand_faces': np.asarray(result.hand_faces, np.int64),
+        'root': np.asarray(result.root, np.float32),
+        'direction': np.asarray(result.direction, np.float32),
+        'direction_vertex_ids': np.asarray(result.direction_vertex_ids, np.int64),
+        'translation': np.asarray(result.translation, np.float32),
+        'pose': np.asarray(result.pose, np.float32),
+        'shape': np.asarray(result.shape, np.float32),
+        'joint_names': np.asarray([str(n) for n in result.joint_names], dtype=np.str_),
+        'joint_position_names': np.asarray([str(n) for n in result.joint_position_names],
+                                           dtype=np.str_),
+        'joint_positions': np.asarray(result.joint_positions, np.float32),
+        'distance_profile': np.asarray(result.distance_profile, np.float32),
+        'profile_vertex_ids': np.asarray(result.profile_vertex_ids, np.int64),
+        'requested_direction': np.asarray(result.requested_direction, np.float32),
+        'requested_root_distance': np.asarray(result.requested_root_distance, np.float32),
+        'keypoints': np.asarray(result.keypoints, np.float32),
+        'init_translation': np.asarray(result.init_translation, np.float32),
+        'init_pose': np.asarray(result.init_pose, np.float32),
+        'best_index': np.asarray(result.best_index, np.int64),
+        'generator': np.asarray(result.generator, dtype=np.str_),
+        'seed': np.asarray(result.seed, np.int64),
+    }
+    if result.metrics:
+        for key in result.metrics[0]:
+            vals = [m[key] for m in result.metrics]
+            dtype = np.bool_ if isinstance(vals[0], (bool, np.bool_)) else np.float32
+            out[f'metric_{key}'] = np.asarray(vals, dtype=dtype)
+    for key, val in result.timings.items():
+        out[f'timing_{key}'] = np.asarray(val, np.float64)
+    for key, val in result.sampled_controls.items():
+        if key != 'seed':
+            out[f'sampled_{key}'] = np.asarray(val, np.float32)
+    return out

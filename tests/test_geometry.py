@@ -1,0 +1,211 @@
+"""Geometry core: signed distances, profiles, normals, downsampling, cleaning, grid SDF."""
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from dcgrasp_ros.core import geometry as g
+
+
+def sphere_cloud(n, radius=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u * radius, u
+
+
+def box_cloud(n, half=(0.04, 0.03, 0.02), seed=0):
+    rng = np.random.default_rng(seed)
+    half = np.asarray(half)
+    areas = np.array([half[1] * half[2], half[0] * half[2], half[0] * half[1]] * 2)
+    face = rng.choice(6, size=n, p=areas / areas.sum())
+    pts = rng.uniform(-1, 1, size=(n, 3)) * half
+    nrm = np.zeros((n, 3))
+    axis = face % 3
+    sign = np.where(face < 3, 1.0, -1.0)
+    pts[np.arange(n), axis] = sign * half[axis]
+    nrm[np.arange(n), axis] = sign
+    return pts, nrm
+
+
+def torus_cloud(n, major=0.05, minor=0.02, seed=0):
+    rng = np.random.default_rng(seed)
+    # rejection sampling for a uniform-area distribution
+    u = rng.uniform(0, 2 * np.pi, size=4 * n)
+    v = rng.uniform(0, 2 * np.pi, size=4 * n)
+    keep = rng.uniform(0, 1, size=4 * n) < (major + minor * np.cos(v)) / (major + minor)
+    u, v = u[keep][:n], v[keep][:n]
+    nrm = np.stack([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)], axis=1)
+    centre = np.stack([major * np.cos(u), major * np.sin(u), np.zeros_like(u)], axis=1)
+    return centre + minor * nrm, nrm
+
+
+# ---------------------------------------------------------------- signed distance
+def test_signed_distance_sphere_known_values():
+    pts, nrm = sphere_cloud(20000, radius=0.05)
+    pts_t = torch.tensor(pts, dtype=torch.float32)
+    nrm_t = torch.tensor(nrm, dtype=torch.float32)
+    rng = np.random.default_rng(1)
+    dirs = rng.normal(size=(2, 300, 3))
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    radii = rng.uniform(0.03, 0.08, size=(2, 300, 1))
+    query = torch.tensor(dirs * radii, dtype=torch.float32)            # (2, 300, 3)
+    dist, idx = g.signed_distance(query, pts_t, nrm_t)
+    expected = torch.tensor(radii[..., 0] - 0.05, dtype=torch.float32)
+    assert dist.shape == (2, 300) and idx.shape == (2, 300) and idx.dtype == torch.long
+    # dense sphere: error bounded by the sampling spacing (second order)
+    assert torch.allclose(dist, expected, atol=1.5e-3)
+    assert bool((dist[expected < -2e-3] < 0).all()) and bool((dist[expected > 2e-3] > 0).all())
+
+
+def test_signed_distance_matches_brute_force_and_shared_vs_batched():
+    gen = torch.Generator().manual_seed(0)
+    pts = torch.randn(2, 500, 3, generator=gen)
+    nrm = torch.nn.functional.normalize(torch.randn(2, 500, 3, generator=gen), dim=-1)
+    q = torch.randn(2, 3000, 3, generator=gen)
+    dist, idx = g.signed_distance(q, pts, nrm)
+    ref_idx = torch.cdist(q, pts).argmin(-1)
+    assert torch.equal(idx, ref_idx)
+    # shared (P, 3) cloud equals the batched one
+    d0, _ = g.signed_distance(q, pts[0], nrm[0])
+    d1, _ = g.signed_distance(q, pts[0].expand(2, -1, -1), nrm[0].expand(2, -1, -1))
+    assert torch.allclose(d0, d1)
+    # unbatched query
+    d2, i2 = g.signed_distance(q[0], pts[0], nrm[0])
+    assert d2.shape == (3000,) and torch.allclose(d2, d0[0])
+
+
+def test_signed_distance_gradcheck_float64():
+    gen = torch.Generator().manual_seed(3)
+    pts = torch.randn(2, 64, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    nrm = torch.nn.functional.normalize(torch.randn(2, 64, 3, generator=gen, dtype=torch.float64), dim=-1)
+    nrm.requires_grad_(True)
+    q = torch.randn(2, 20, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b, c: g.signed_distance(a, b, c)[0], (q, pts, nrm),
+                                    eps=1e-6, atol=1e-5)
+    root = torch.randn(2, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda r, p: g.root_distance(r, p), (root, pts), eps=1e-6, atol=1e-5)
+
+
+def test_signed_distance_bad_input():
+    pts = torch.randn(100, 3)
+    with pytest.raises(ValueError, match='query'):
+        g.signed_distance(torch.randn(2, 5, 2), pts, pts)
+    with pytest.raises(ValueError, match='non-finite'):
+        g.signed_distance(torch.full((1, 5, 3), float('nan')), pts, pts)
+    with pytest.raises(ValueError, match='batch size'):
+        g.signed_distance(torch.randn(2, 5, 3), torch.randn(3, 100, 3), torch.randn(3, 100, 3))
+    with pytest.raises(ValueError, match='empty'):
+        g.signed_distance(torch.randn(1, 5, 3), torch.zeros(0, 3), torch.zeros(0, 3))
+    with pytest.raises(ValueError, match='torch.Tensor'):
+        g.signed_distance(np.zeros((1, 5, 3)), pts, pts)
+
+
+def test_distance_profile_and_root_distance():
+    pts, nrm = sphere_cloud(5000, radius=0.05)
+    pts_t = torch.tensor(pts, dtype=torch.float32)
+    nrm_t = torch.tensor(nrm, dtype=torch.float32)
+    verts = torch.tensor([[[0.07, 0, 0], [0, 0.04, 0], [0, 0, 0.2]]], dtype=torch.float32)
+    prof = g.distance_profile(verts, torch.tensor([2, 0]), pts_t, nrm_t)
+    assert prof.shape == (1, 2)
+    assert torch.allclose(prof, torch.tensor([[0.15, 0.02]]), atol=2e-3)
+    r = g.root_distance(torch.tensor([[0.0, 0.0, 0.1], [0.0, 0.0, 0.0]]), pts_t)
+    assert torch.allclose(r, torch.tensor([0.05, 0.05]), atol=2e-3)
+    with pytest.raises(ValueError, match='profile_ids'):
+        g.distance_profile(verts, torch.tensor([5]), pts_t, nrm_t)
+
+
+# ---------------------------------------------------------------- normals
+@pytest.mark.parametrize('shape', ['sphere', 'box', 'torus', 'slab'])
+def test_estimate_normals_analytic(shape):
+    if shape == 'sphere':
+        pts, ref = sphere_cloud(2048)
+    elif shape == 'box':
+        pts, ref = box_cloud(3000)
+    elif shape == 'torus':
+        pts, ref = torus_cloud(3000)
+    else:   # smartphone-like thin slab: orientation must not leak across the 8 mm wall
+        pts, ref = box_cloud(2048, half=(0.075, 0.036, 0.004))
+    est = g.estimate_normals(pts, k=16)
+    cos = (est * ref).sum(1)
+    assert est.shape == pts.shape
+    assert np.allclose(np.linalg.norm(est, axis=1), 1.0, atol=1e-5)
+    # the slab's 8 mm rim is a few points wide, so PCA blends across its edges there
+    assert np.abs(cos).mean() > (0.9 if shape == 'slab' else 0.95)
+    assert (cos > 0).mean() > 0.97, f'{shape}: only {(cos > 0).mean():.3f} oriented outward'
+
+
+def test_estimate_normals_viewpoint():
+    pts, ref = sphere_cloud(2048)
+    front = pts[pts[:, 2] > 0.01]                      # a single view from +z
+    est = g.estimate_normals(front, viewpoint=np.array([0.0, 0.0, 1.0]))
+    assert (est[:, 2] > 0).mean() > 0.97
+
+
+# ---------------------------------------------------------------- downsampling
+def test_downsample_fps_bounds_determinism_and_coverage():
+    pts, nrm = sphere_cloud(10000)
+    a, an = g.downsample(pts, nrm, 500, method='fps', generator=np.random.default_rng(7))
+    b, bn = g.downsample(pts, nrm, 500, method='fps', generator=np.random.default_rng(7))
+    assert a.shape == (500, 3) and an.shape == (500, 3)
+    assert np.array_equal(a, b) and np.array_equal(an, bn)
+    # real points with their own normals
+    assert np.allclose(np.linalg.norm(an, axis=1), 1) and np.allclose(a / 0.05, an, atol=1e-6)
+    # FPS covers the sphere: every original point lies near a sample
+    from scipy.spatial import cKDTree
+    cover, _ = cKDTree(a).query(pts)
+    assert cover.max() < 0.012
+    # torch generator and torch tensors are accepted and returned
+    t, tn = g.downsample(torch.tensor(pts), None, 100, generator=torch.Generator().manual_seed(0))
+    assert isinstance(t, torch.Tensor) and t.shape == (100, 3) and tn is None
+    # small clouds come back unchanged
+    s, _ = g.downsample(pts[:50], None, 100)
+    assert np.array_equal(s, pts[:50].astype(s.dtype))
+
+
+def test_downsample_voxel_bounds():
+    pts, nrm = box_cloud(20000)
+    v, vn = g.downsample(pts, nrm, 1000, method='voxel')
+    assert 500 < v.shape[0] <= 1000 and vn.shape == v.shape
+    with pytest.raises(ValueError, match='method'):
+        g.downsample(pts, None, 10, method='random')
+    with pytest.raises(ValueError, match='max_points'):
+        g.downsample(pts, None, 0)
+
+
+def test_downsample_million_points_bounded_time():
+    rng = np.random.default_rng(0)
+    big = rng.normal(size=(1_000_000, 3)).astype(np.float32)
+    big /= np.linalg.norm(big, axis=1, keepdims=True)
+    t0 = time.perf_counter()
+    out, _ = g.downsample(big, None, 2048, method='fps', generator=rng)
+    elapsed = time.perf_counter() - t0
+    assert out.shape == (2048, 3)
+    assert elapsed < 20.0, elapsed    # ~1.5 s on an idle core; generous for shared CI
+
+
+# ---------------------------------------------------------------- cleaning
+def test_clean_cloud_drops_and_refuses():
+    pts, nrm = sphere_cloud(100)
+    pts[3] = np.nan
+    nrm[5] = np.inf
+    nrm[7] = 0.0
+    p, n = g.clean_cloud(pts.astype(np.float32), nrm * 2.0)
+    assert p.shape == (97, 3) and n.shape == (97, 3) and p.dtype == np.float32
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    tp, tn = g.clean_cloud(torch.tensor(pts), None)
+    assert isinstance(tp, torch.Tensor) and tp.shape == (99, 3) and tn is None
+    with pytest.raises(ValueError, match='at least 32'):
+        g.clean_cloud(pts[:31])
+    with pytest.raises(ValueError, match='all equal'):
+        g.clean_cloud(np.ones((100, 3)))
+    line = np.linspace(0, 1, 100)[:, None] * np.array([[1.0, 2.0, 3.0]])
+    with pytest.raises(ValueError, match='collinear'):
+        g.clean_cloud(line + 1e-9 * np.random.default_rng(0).normal(size=line.shape))
+    with pytest.raises(ValueError, match='shape'):
+        g.clean_cloud(np.zeros((100, 2)))
+    with pytest.raises(ValueError, match='empty'):
+        g.clean_cloud(np.zeros((0, 3)))
+    plane = np.random.default_rng(0).uniform(size=(100, 3)) * np.array([1.0, 1.0, 0.0])
+    assert g.clean_cloud(plane)[0].shape == (100, 3)      # planar clouds are accepted
