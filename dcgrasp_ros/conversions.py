@@ -20,7 +20,7 @@ import functools
 import json
 import math
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -327,8 +327,8 @@ def result_to_dict(result, *, request_id: str, frame_id: str, stamp, hand=None,
             'root_distance': r_i,
             'keypoints': keypoints[i],
             'joint_positions': joint_positions[i],
-            'metrics': {k: v for k, v in m.items() if not isinstance(v, (list, tuple, dict, np.ndarray))
-                        or np.ndim(v) == 0},
+            'metrics': {k: v for k, v in m.items()
+                        if not isinstance(v, (list, tuple, dict, np.ndarray)) or np.ndim(v) == 0},
         }
         if profile is not None:
             g['distance_profile'] = profile[i]
@@ -414,10 +414,13 @@ OTHER_COLOR = (0.55, 0.65, 0.85, 0.45)
 
 
 def result_to_marker(result, frame_id: str, stamp, hand=None, index: int | None = None,
-                     marker_id: int = 0, color=BEST_COLOR, ns: str = MARKER_NS) -> Marker:
-    """TRIANGLE_LIST marker of a grasp's refined hand mesh, metres, in the cloud frame."""
+                     marker_id: int = 0, color=BEST_COLOR, ns: str = MARKER_NS,
+                     points: list | None = None) -> Marker:
+    """TRIANGLE_LIST marker of a grasp's refined hand mesh, metres, in the cloud frame.
+
+    ``points``: the grasp's triangle corners when already built (they are shared, not copied).
+    """
     i = best_index(result) if index is None else index
-    vertices = _np(_get(result, 'hand_vertices'))[i]  # (S, 3) metres
     msg = Marker()
     msg.header = _header(frame_id, stamp)
     msg.ns = ns
@@ -428,7 +431,10 @@ def result_to_marker(result, frame_id: str, stamp, hand=None, index: int | None 
     msg.scale.x = msg.scale.y = msg.scale.z = 1.0
     msg.color = ColorRGBA(r=color[0], g=color[1], b=color[2], a=color[3])
     msg.frame_locked = False
-    msg.points = _triangle_points(vertices, _hand_faces(result, hand))
+    if points is None:
+        vertices = _np(_get(result, 'hand_vertices'))[i]  # (S, 3) metres
+        points = _triangle_points(vertices, _hand_faces(result, hand))
+    msg.points = points
     return msg
 
 
@@ -441,10 +447,22 @@ def result_to_marker_array(result, frame_id: str, stamp, hand=None,
     clear.ns = ns
     clear.action = Marker.DELETEALL
     markers = [clear]
-    for i in range(len(_np(_get(result, 'hand_vertices')))):
-        markers.append(result_to_marker(result, frame_id, stamp, hand, index=i, marker_id=i,
-                                        color=BEST_COLOR if i == best else OTHER_COLOR, ns=ns))
+    faces = _hand_faces(result, hand)
+    vertices = _np(_get(result, 'hand_vertices'))  # (N, S, 3) metres
+    for i in range(len(vertices)):
+        markers.append(result_to_marker(
+            result, frame_id, stamp, hand, index=i, marker_id=i,
+            color=BEST_COLOR if i == best else OTHER_COLOR, ns=ns,
+            points=_triangle_points(vertices[i], faces)))
     return MarkerArray(markers=markers)
+
+
+def result_to_markers(result, frame_id: str, stamp, hand=None) -> tuple[Marker, MarkerArray]:
+    """(best-grasp Marker, all-samples MarkerArray), each mesh's triangles built once."""
+    array = result_to_marker_array(result, frame_id, stamp, hand)
+    best = result_to_marker(result, frame_id, stamp, hand,
+                            points=array.markers[1 + best_index(result)].points)
+    return best, array
 
 
 def result_to_wrist_pose(result, frame_id: str, stamp, index: int | None = None) -> PoseStamped:
@@ -464,7 +482,7 @@ def result_to_wrist_pose(result, frame_id: str, stamp, index: int | None = None)
 __all__ = [
     'pointcloud2_to_arrays', 'arrays_to_pointcloud2', 'load_schema', 'schema_dirs',
     'result_to_dict', 'error_result_dict', 'dumps', 'result_to_joint_state',
-    'result_to_marker', 'result_to_marker_array', 'result_to_wrist_pose',
+    'result_to_marker', 'result_to_marker_array', 'result_to_markers', 'result_to_wrist_pose',
     'axis_angle_to_quaternion', 'joint_position_names', 'best_index', 'stamp_dict',
     'parse_request', 'RequestError', 'validate_result',
 ]

@@ -9,7 +9,8 @@ Topics (all relative, so namespaces and remapping work):
   per request, error or not), ``grasp/joint_states`` (JointState of the best grasp),
   ``grasp/marker`` (Marker TRIANGLE_LIST of the best hand), ``grasp/markers`` (MarkerArray of all
   samples, DELETEALL first) and ``grasp/wrist_pose`` (PoseStamped), all in the cloud's frame
-  with the cloud's stamp.
+  with the cloud's stamp. Order per answered request: joint_states, wrist_pose, result, then
+  the two mesh topics (transient-local, like joint_states and wrist_pose).
 
 The executor thread only converts clouds and validates requests; grasps are computed on one
 worker thread fed by a bounded queue (``queue_length``). A request that finds the queue full
@@ -23,7 +24,7 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +43,9 @@ from dcgrasp_ros import conversions as conv
 from dcgrasp_ros.params import NodeSettings, ParameterGuard
 
 NODE_NAME = 'dcgrasp'
+PRESAMPLE_FACTOR = 8
+"""Clouds above PRESAMPLE_FACTOR * max_cloud_points are first subsampled uniformly at random
+(seeded), then reduced by farthest point sampling: bounded time for any cloud size."""
 _STOP = object()
 
 
@@ -88,9 +92,10 @@ class GraspNode(Node):
         if pipeline is None:
             pipeline = core_pipeline.GraspPipeline(settings.pipeline)
             self.get_logger().info(
-                f'pipeline ready in {time.monotonic() - t0:.1f} s '
-                f'(checkpoint: {settings.pipeline.checkpoint or "shipped"}, '
-                f'device: {getattr(settings.pipeline, "device", "cpu")})')
+                f'pipeline ready in {time.monotonic() - t0:.1f} s (generator: '
+                f'{getattr(pipeline, "generator_name", "?")}, checkpoint: '
+                f'{getattr(pipeline, "checkpoint_path", None) or "none"}, device: '
+                f'{settings.pipeline.device})')
         self.pipeline = pipeline
         self.hand = getattr(pipeline, 'hand', None) or getattr(pipeline, 'hand_model', None)
 
@@ -164,7 +169,12 @@ class GraspNode(Node):
         """Downsampled (points, normals), cached per cloud; runs on the worker thread."""
         if max_points not in cloud.prepared:
             from dcgrasp_ros.core.geometry import downsample
-            pts, nrm = downsample(cloud.points, cloud.normals, max_points, method='fps',
+            pts, nrm = cloud.points, cloud.normals
+            cap = PRESAMPLE_FACTOR * max_points
+            if len(pts) > cap:  # uniform pre-subsampling keeps huge clouds cheap
+                keep = np.sort(np.random.default_rng(0).choice(len(pts), cap, replace=False))
+                pts, nrm = pts[keep], None if nrm is None else nrm[keep]
+            pts, nrm = downsample(pts, nrm, max_points, method='fps',
                                   generator=np.random.default_rng(0))
             cloud.prepared.clear()
             cloud.prepared[max_points] = (pts, nrm)
@@ -198,8 +208,9 @@ class GraspNode(Node):
         with self._cloud_lock:
             cloud = self._cloud
         if cloud is None:
-            self._error(rid, f'no point cloud received yet on {self.resolve_topic_name("object_cloud")}; '
-                        'publish the object cloud (sensor_msgs/PointCloud2) before requesting',
+            topic = self.resolve_topic_name('object_cloud')
+            self._error(rid, f'no point cloud received yet on {topic}; publish the object cloud '
+                        '(sensor_msgs/PointCloud2) before requesting',
                         'no_cloud')
             return
         if cloud.error is not None:
@@ -265,18 +276,22 @@ class GraspNode(Node):
             return
         frame, stamp = cloud.frame_id, cloud.stamp
         self.joint_pub.publish(conv.result_to_joint_state(result, frame, stamp, self.hand))
-        self.marker_pub.publish(conv.result_to_marker(result, frame, stamp, self.hand))
-        self.markers_pub.publish(conv.result_to_marker_array(result, frame, stamp, self.hand))
         self.wrist_pub.publish(conv.result_to_wrist_pose(result, frame, stamp))
         done = time.monotonic()
         out = conv.result_to_dict(
             result, request_id=job.request_id, frame_id=frame, stamp=stamp, hand=self.hand,
-            request={k: c[k] for k in ('direction', 'root_distance', 'shape', 'num_samples', 'seed')},
+            request={k: c[k] for k in ('direction', 'root_distance', 'shape', 'num_samples',
+                                       'seed')},
             num_cloud_points=len(points),
             extra_timings={'queue_wait_s': started - job.received,
                            'cloud_prep_s': prepared - started,
                            'node_total_s': done - job.received})
         self._publish_result(out)
+        # The meshes (about 9k triangle corners per grasp) follow the result, so that building
+        # them does not delay the answer.
+        marker, markers = conv.result_to_markers(result, frame, stamp, self.hand)
+        self.marker_pub.publish(marker)
+        self.markers_pub.publish(markers)
         self.get_logger().info(
             f'request {job.request_id!r}: {len(out["grasps"])} grasps, best #{out["best_index"]}, '
             f'{done - job.received:.2f} s')
@@ -306,6 +321,7 @@ class GraspNode(Node):
 
 
 def main(args=None) -> int:
+    """``grasp_node``: the Jazzy pattern; SIGINT/SIGTERM end it cleanly (exit 0, no traceback)."""
     rclpy.init(args=args)
     node = None
     code = 0
@@ -314,10 +330,15 @@ def main(args=None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, OSError, ParameterException) as exc:
-        # Start-up errors (bad parameters, missing checkpoint): say why, without a traceback.
-        if rclpy.ok():
+    except Exception as exc:
+        if not rclpy.ok():
+            pass  # a signal shut the context down while the node was starting: not an error
+        elif isinstance(exc, (ValueError, OSError, ParameterException)):
+            # start-up errors (bad parameters, missing checkpoint): say why, no traceback
             print(f'grasp_node: {type(exc).__name__}: {exc}', file=sys.stderr)
+            code = 1
+        else:
+            traceback.print_exc()
             code = 1
     finally:
         if node is not None:

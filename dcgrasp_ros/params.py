@@ -125,9 +125,10 @@ def _field_docs(cls) -> dict[str, str]:
     docs = {}
     body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
     for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) \
-                and isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, 'value', None), ast.Constant) \
-                and isinstance(nxt.value.value, str):
+        is_field = isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+        is_doc = isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) \
+            and isinstance(nxt.value.value, str)
+        if is_field and is_doc:
             docs[node.target.id] = ' '.join(nxt.value.value.split())
     return docs
 
@@ -307,12 +308,15 @@ class ParameterGuard:
     """Declares the node's parameters and keeps :attr:`settings` consistent with them.
 
     The on-set callback validates the whole candidate state (current values overlaid with the
-    requested changes) with :func:`build_settings`; on success the new frozen settings replace
-    the old ones in one assignment (and ``on_change`` is called), otherwise the change is
-    refused with the reason and nothing changes.
+    requested changes) with :func:`build_settings` and hands it to ``on_change`` (which may
+    refuse with ValueError); on success the new frozen settings replace the old ones in one
+    assignment, otherwise the change is refused with the reason and nothing changes.
+    ``set_parameters_atomically`` validates its whole list at once; ``set_parameters`` (and
+    ``ros2 param set``) one parameter at a time.
     """
 
-    def __init__(self, node, config_cls=None, on_change: Callable[[NodeSettings], None] | None = None):
+    def __init__(self, node, config_cls=None,
+                 on_change: Callable[[NodeSettings], None] | None = None):
         self._node = node
         self._config_cls = config_cls
         self._specs = all_specs(config_cls)
@@ -343,11 +347,11 @@ class ParameterGuard:
                 values[p.name] = _parameter_value(p)
             try:
                 settings = build_settings(values, self._specs, self._config_cls)
+                if self._on_change is not None:
+                    self._on_change(settings)  # e.g. GraspPipeline.update_config; may refuse
             except ValueError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             self.settings = settings
-        if self._on_change is not None:
-            self._on_change(settings)
         return SetParametersResult(successful=True)
 
 

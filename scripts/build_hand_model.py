@@ -457,20 +457,59 @@ def decimate(V, F, target, sizing):
     return V[alive], idx[F]
 
 
-def relax(prims, V, F, iters=6):
-    import trimesh
-    nb = [[] for _ in range(len(V))]
-    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), 1), axis=0)
-    for a, b in E:
-        nb[a].append(b)
-        nb[b].append(a)
-    for _ in range(iters):
-        n = trimesh.Trimesh(V, F, process=False).vertex_normals
-        cen = np.stack([V[x].mean(0) for x in nb])
-        L = cen - V
-        L -= (L * n).sum(1, keepdims=True) * n
-        V = project(prims, V + 0.5 * L, iters=2)
-    return project(prims, V, iters=4)
+def face_alignment(prims, V, F, eps=2e-5):
+    """Cosine between each face normal and the SDF gradient at its centroid."""
+    c = V[F].mean(1)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True).clip(1e-20)
+    g = np.stack([(hand_sdf(prims, c + eps * e) - hand_sdf(prims, c - eps * e)) / (2 * eps)
+                  for e in np.eye(3)], 1)
+    g /= np.linalg.norm(g, axis=1, keepdims=True).clip(1e-20)
+    return (n * g).sum(1)
+
+
+def relax(prims, V, F, iters=8, min_align=0.3):
+    """Tangential smoothing + projection onto the surface; moves that would fold a face
+    (normal against the SDF gradient) are undone, and folded spots are untangled by plain
+    Laplacian steps."""
+    import scipy.sparse as sp
+    A = adjacency(F, len(V))
+    for it in range(iters + 12):
+        n = _vn(V, F)
+        L = A @ V - V
+        tang = it < iters
+        if tang:
+            L -= (L * n).sum(1, keepdims=True) * n
+            step = 0.5 * np.ones(len(V))
+        else:
+            bad = face_alignment(prims, V, F) < min_align
+            if not bad.any():
+                break
+            step = np.zeros(len(V))
+            ring = np.zeros(len(V), bool)
+            ring[np.unique(F[bad])] = True
+            ring = ring | ((A @ ring.astype(float)) > 0)
+            step[ring] = 0.6
+        Vn = V + step[:, None] * L
+        Vn = project(prims, Vn, iters=2)
+        if tang:
+            for _ in range(3):
+                bad = face_alignment(prims, Vn, F) < min_align
+                ok = face_alignment(prims, V, F) >= min_align
+                revert = np.unique(F[bad & ok])
+                if revert.size == 0:
+                    break
+                Vn[revert] = V[revert]
+        V = Vn
+    return V
+
+
+def _vn(V, F):
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n = np.zeros_like(V)
+    for c in range(3):
+        np.add.at(n, F[:, c], fn)
+    return n / np.linalg.norm(n, axis=1, keepdims=True).clip(1e-20)
 
 
 # ----------------------------------------------------------------------------------------
@@ -569,11 +608,15 @@ def build(target_vertices=1500, grid=0.0015, verbose=True):
     V, F = decimate(V, F, target_vertices, sizing)
     if verbose:
         print(f'decimated: {len(V)} vertices ({time.time() - t0:.1f}s)')
-    V = relax(prims, V, F)
     mesh = trimesh.Trimesh(V, F, process=False)
     if mesh.volume < 0:
         F = F[:, ::-1].copy()
-        mesh = trimesh.Trimesh(V, F, process=False)
+    V = relax(prims, V, F)
+    mesh = trimesh.Trimesh(V, F, process=False)
+    align = face_alignment(prims, V, F)
+    if verbose:
+        print(f'relaxed: faces against the surface normal: {(align < 0).sum()}, '
+              f'min alignment {align.min():.2f}')
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.euler_number == 2):
         raise RuntimeError(f'mesh not a closed sphere: watertight={mesh.is_watertight} '
                            f'euler={mesh.euler_number}')

@@ -195,6 +195,10 @@ def test_joint_state_marker_markers_and_pose():
     assert ids == [0, 1, 2] and all(m.type == Marker.TRIANGLE_LIST for m in arr.markers[1:])
     assert all(m.header.frame_id == 'obj' for m in arr.markers)
 
+    best, arr2 = conv.result_to_markers(res, 'obj', None, HAND)
+    assert best.points is arr2.markers[2].points and best.ns != arr2.markers[2].ns
+    assert len(arr2.markers) == 4
+
     ps = conv.result_to_wrist_pose(res, 'obj', None)
     np.testing.assert_allclose([ps.pose.position.x, ps.pose.position.y, ps.pose.position.z],
                                res.root[1])

@@ -179,6 +179,9 @@ def test_good_request_publishes_every_topic_in_the_cloud_frame(grasp, good_cloud
     # the grasp is in the cloud frame: the wrist is near the object, not near the origin
     assert np.linalg.norm(np.asarray(best['root']) - good_cloud.mean(0)) < 0.3
 
+    # the meshes follow the result
+    assert h.ros.spin_until(lambda: h.markers and h.arrays, 10.0)
+    h.ros.spin_for(0.2)
     assert len(h.joints) == 1 and len(h.markers) == 1 and len(h.arrays) == 1 and len(h.poses) == 1
     js = h.joints[0]
     assert js.header.frame_id == 'object_frame' and js.header.stamp.sec == 42

@@ -589,9 +589,62 @@ class Evaluator:
         return {'vertices': verts, 'root': out.joints[:, 0].numpy().astype(np.float64),
                 'direction': d.numpy().astype(np.float64)}
 
+    def context(self, cloud: EvalCloud):
+        """The metrics module's ObjectContext of a cloud (cached on it: mesh distances, sim shape).
+        The exact closed mesh is given, so distances are mesh distances, not cloud ones."""
+        ctx = getattr(cloud, '_metrics_context', None)
+        if ctx is None:
+            from dcgrasp_ros.core.metrics import ObjectContext
+            ctx = ObjectContext(cloud.points, cloud.normals, cloud.mesh)
+            cloud._metrics_context = ctx
+        return ctx
+
     def evaluate(self, result, cloud: EvalCloud, controls: Controls, stage: str,
-                 expensive: int) -> List[Dict[str, Optional[float]]]:
-        raise NotImplementedError
+                 expensive: int) -> Tuple[List[Dict[str, Optional[float]]], Dict[str, np.ndarray]]:
+        """Per-grasp metrics of one stage of a result, and the arrays Div needs
+        (wrist-frame vertices, computed later per cell)."""
+        from dcgrasp_ros.core import metrics as M
+        a = self.stage_arrays(result, stage)
+        faces = np.asarray(result.hand_faces, dtype=np.int64)
+        ctx = self.context(cloud)
+        base = M.evaluate_grasps(a['vertices'], faces, ctx, root=a['root'],
+                                 requested_root_distance=float(controls.root_distance),
+                                 direction=a['direction'], requested_direction=np.asarray(controls.direction),
+                                 config=M.MetricsConfig(compute_volume=False, simulate=False))
+        out = []
+        sim_ok = self.config.simulation and M.pybullet_available()
+        if self.config.simulation and not sim_ok:
+            note = 'pybullet is not installed: simulation displacement not measured'
+            if note not in self.notes:
+                self.notes.append(note)
+        mcfg = M.MetricsConfig()
+        for i, g in enumerate(base):
+            d = g.as_dict()
+            if i < expensive:
+                if self.config.intersection_volume:
+                    d['intersection_volume_cm3'] = M.intersection_volume_cm3(
+                        a['vertices'][i], faces, ctx, mcfg.volume_pitch_m)
+                if sim_ok:
+                    d['sim_displacement_cm'] = M.simulation_displacement_cm(a['vertices'][i], faces, ctx, mcfg)
+            out.append(d)
+        pose = np.asarray(result.pose if stage == 'final' else result.init_pose, dtype=np.float64)
+        return out, {'vertices': a['vertices'].astype(np.float32), 'wrist': a['root'],
+                     'rotation': pose[:, 0]}
+
+
+def diversity_per_grasp(vertices: np.ndarray, wrist: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Div per grasp (mm): its mean wrist-frame vertex distance to every other grasp of the set,
+    from ``metrics.diversity_mm`` on each pair; the mean over grasps equals Div of the set."""
+    from dcgrasp_ros.core.metrics import diversity_mm
+    n = vertices.shape[0]
+    if n < 2:
+        return np.full(n, np.nan)
+    pair = np.zeros((n, n))
+    for i in range(n - 1):
+        for j in range(i + 1, n):
+            idx = [i, j]
+            pair[i, j] = pair[j, i] = diversity_mm(vertices[idx], wrist[idx], rotation[idx])
+    return pair.sum(1) / (n - 1)
 
 
 # --------------------------------------------------------------------------------------
@@ -811,6 +864,7 @@ class BenchmarkRunner:
         self.evaluator = Evaluator(config, device=device)
         self._pipelines: Dict[Tuple, Any] = {}
         self._load_s: Dict[str, float] = {}
+        self._div_buffer: Dict[str, List[dict]] = {}
         self.phase_s: Dict[str, float] = {}
         if self.checkpoint is None:
             self.notes.append('no diffusion checkpoint: Ours (Init) is the heuristic placement of the '
@@ -846,8 +900,12 @@ class BenchmarkRunner:
         k = min(self.config.expensive_per_request, job.num_samples)
         stages = (('Baseline', 'init'),) if job.model == 'baseline' else (('Init', 'init'), ('GE-opt', 'final'))
         records = []
+        if getattr(pipe, 'hand', None) is not None:
+            self.evaluator._hand = pipe.hand
         for row, stage in stages:
-            for j, m in enumerate(self.evaluator.evaluate(result, cloud, job.controls, stage, k)):
+            mets, div_arrays = self.evaluator.evaluate(result, cloud, job.controls, stage, k)
+            self._div_buffer.setdefault(row, []).append(div_arrays)
+            for j, m in enumerate(mets):
                 rec = {'study': job.study, 'variant': job.variant, 'row': row, 'object': job.object,
                        'group': object_group(job.object, self.config), 'scale': job.scale,
                        'request': job.request, 'sample': j, 'seed': job.seed,
@@ -872,41 +930,64 @@ class BenchmarkRunner:
             t0 = time.perf_counter()
             self.run_job(job, cloud)
             cost[model] = time.perf_counter() - t0
+            self._div_buffer.clear()
+        # Div: a cell of S grasps costs S(S-1)/2 pair evaluations per row
+        fake = np.zeros((2, self.evaluator.hand().num_vertices, 3), np.float32)
+        t1 = time.perf_counter()
+        for _ in range(20):
+            diversity_per_grasp(fake, np.zeros((2, 3)), np.zeros((2, 3)))
+        cost['div_pair'] = (time.perf_counter() - t1) / 20
         return cost
 
+    def estimate_quality_s(self, cost: Dict[str, float], with_baseline: bool, with_model: bool,
+                           spc: int, sts: int) -> Tuple[float, int]:
+        """Seconds for the quality protocol at spc samples per cell and sts per study cell."""
+        cfg = self.config
+        jobs = plan_jobs(cfg, with_baseline=with_baseline, with_model=with_model,
+                         samples_per_cell=spc, study_samples=sts)
+        t = sum(cost[j.model] * j.num_samples / cfg.samples_per_request for j in jobs)
+        grasps: Dict[Tuple, int] = {}                 # (cell, model) -> grasps
+        for j in jobs:
+            key = (j.study, j.variant, j.object, j.scale, j.fixed_root_distance_m, j.shape_mode, j.model)
+            grasps[key] = grasps.get(key, 0) + j.num_samples
+        for key, n in grasps.items():
+            rows = 1 if key[-1] == 'baseline' else 2       # Baseline; Init and GE-opt
+            t += rows * n * (n - 1) / 2 * cost['div_pair']
+        return t, len(jobs)
+
     def size_plan(self, with_baseline: bool, with_model: bool, skip_speed: bool) -> Tuple[int, int, dict]:
-        """Samples per cell and per study cell that fit the time budget (full preset)."""
+        """Samples per cell and per study cell that fit the time budget (full preset): measured
+        per-request cost (pipeline + metrics, warm) times the planned requests, plus Div."""
         cfg = self.config
         t0 = time.perf_counter()
         cost = self.calibrate(with_baseline)
         calib_s = time.perf_counter() - t0
-        jobs = plan_jobs(cfg, with_baseline=with_baseline, with_model=with_model)
-        est_quality = sum(cost[j.model] * j.num_samples / cfg.samples_per_request for j in jobs)
-        est_speed = 0.0 if skip_speed else self.estimate_speed_s(cost['ours'])
-        sizing = {'per_request_s': cost, 'calibration_s': calib_s, 'planned_requests': len(jobs),
-                  'estimate_quality_s': est_quality, 'estimate_speed_s': est_speed,
-                  'estimate_total_s': est_quality + est_speed + calib_s,
-                  'budget_s': cfg.time_budget_s, 'samples_per_cell': cfg.samples_per_cell,
-                  'study_samples': cfg.study_samples, 'reduced': False}
         spc, sts = cfg.samples_per_cell, cfg.study_samples
+        est_q, n_req = self.estimate_quality_s(cost, with_baseline, with_model, spc, sts)
+        est_speed = 0.0 if skip_speed else self.estimate_speed_s(cost['ours'])
+        sizing = {'per_request_s': cost, 'calibration_s': calib_s, 'planned_requests': n_req,
+                  'estimate_quality_s': est_q, 'estimate_speed_s': est_speed,
+                  'estimate_total_s': est_q + est_speed + calib_s,
+                  'estimate_full_size_s': est_q + est_speed + calib_s,
+                  'budget_s': cfg.time_budget_s, 'samples_per_cell': spc, 'study_samples': sts,
+                  'requested_samples_per_cell': cfg.samples_per_cell, 'reduced': False}
         if cfg.time_budget_s and sizing['estimate_total_s'] > cfg.time_budget_s:
             if self.samples_explicit:
                 self.notes.append(f'estimated {sizing["estimate_total_s"] / 60:.0f} min exceeds the '
                                   f'{cfg.time_budget_s / 60:.0f} min budget; samples kept as requested')
             else:
-                avail = max(cfg.time_budget_s - est_speed - calib_s, 0.0)
-                # ablation cost does not scale with samples_per_cell
-                abl = sum(cost[j.model] * j.num_samples / cfg.samples_per_request
-                          for j in jobs if j.study == 'ablation')
-                factor = max((avail - abl) / max(est_quality - abl, 1e-9), 0.0)
                 spr = cfg.samples_per_request
-                spc = max(spr, int(cfg.samples_per_cell * factor) // spr * spr)
-                sts = max(spr, int(cfg.study_samples * factor) // spr * spr)
-                sizing.update(reduced=True, samples_per_cell=spc, study_samples=sts)
+                while spc > spr or sts > spr:
+                    spc, sts = max(spr, spc - spr), max(spr, sts - spr)
+                    est_q, n_req = self.estimate_quality_s(cost, with_baseline, with_model, spc, sts)
+                    if est_q + est_speed + calib_s <= cfg.time_budget_s:
+                        break
+                sizing.update(reduced=True, samples_per_cell=spc, study_samples=sts, planned_requests=n_req,
+                              estimate_quality_s=est_q, estimate_total_s=est_q + est_speed + calib_s)
                 self.notes.append(
-                    f'samples reduced to fit the {cfg.time_budget_s / 60:.0f} min budget: '
-                    f'{spc} (paper: {cfg.samples_per_cell}) per object and scale, {sts} per study cell '
-                    f'(estimate at full size: {sizing["estimate_total_s"] / 60:.0f} min)')
+                    f'samples reduced to fit the {cfg.time_budget_s / 60:.0f} min budget: {spc} per object '
+                    f'and scale (paper: {cfg.samples_per_cell}) and {sts} per study cell; estimate at full '
+                    f'size {sizing["estimate_full_size_s"] / 60:.0f} min, reduced {sizing["estimate_total_s"] / 60:.0f} min')
         return spc, sts, sizing
 
     def estimate_speed_s(self, per_request_s: float) -> float:
@@ -925,8 +1006,31 @@ class BenchmarkRunner:
         gallery_scale = {o: self._gallery_scale(o) for o in self.config.objects}
         bar = tqdm(total=sum(j.num_samples for j in jobs), unit='grasp', desc='quality',
                    disable=not self.progress, dynamic_ncols=True)
+        cell_records: List[dict] = []
+        current_cell = None
+
+        def flush():
+            # Div of the finished cell, per row: every grasp against every other of the cell
+            for row, parts in self._div_buffer.items():
+                recs = [r for r in cell_records if r['row'] == row]
+                if not parts or not recs:
+                    continue
+                v = np.concatenate([p['vertices'] for p in parts])
+                w = np.concatenate([p['wrist'] for p in parts])
+                rot = np.concatenate([p['rotation'] for p in parts])
+                div = diversity_per_grasp(v, w, rot)
+                for r, dv in zip(recs, div):
+                    r['div_mm'] = float(dv) if np.isfinite(dv) else None
+            self._div_buffer.clear()
+            records.extend(cell_records)
+            cell_records.clear()
+
         for job in jobs:
             t0 = time.perf_counter()
+            cell = (job.study, job.variant, job.object, job.scale, job.fixed_root_distance_m, job.shape_mode)
+            if cell != current_cell:
+                flush()
+                current_cell = cell
             key = (job.object, job.scale)
             if key not in clouds:
                 clouds.clear()       # jobs come cell by cell: keep only the current object
@@ -935,7 +1039,7 @@ class BenchmarkRunner:
             bar.set_postfix_str(f'{job.study} {job.variant or ""} {job.object} {scale_label(job.scale)} {job.model}'.replace('  ', ' '))
             try:
                 recs, result = self.run_job(job, cloud)
-                records.extend(recs)
+                cell_records.extend(recs)
                 if (job.study == 'scales' and job.model == 'ours' and job.request == 0
                         and abs(job.scale - gallery_scale[job.object]) < 1e-9):
                     gallery[job.object] = self._gallery_entry(result, cloud)
@@ -948,6 +1052,7 @@ class BenchmarkRunner:
                          f'{job.model}): {type(exc).__name__}: {exc}')
             self.phase_s[job.study] = self.phase_s.get(job.study, 0.0) + time.perf_counter() - t0
             bar.update(job.num_samples)
+        flush()
         bar.close()
         return records, gallery
 

@@ -638,6 +638,7 @@ def generate_report(result_json: Path, *, benchmarks_md: Optional[Path] = None,
     """Write the figures into `figures_dir` and (optionally) the regions of `benchmarks_md`.
     Returns {'sections': {name: markdown}, 'figures': {title: path}}."""
     result_json = Path(result_json)
+    benchmarks_md = Path(benchmarks_md) if benchmarks_md is not None else None
     with open(result_json) as f:
         result = json.load(f)
     paper = load_paper_tables(paper_tables)

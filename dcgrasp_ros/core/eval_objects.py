@@ -18,8 +18,8 @@ Nominal sizes (scale 1.0):
                (outer reach 2.6 cm beyond the wall, 1.1 cm tube), width incl. handle ~11 cm
     can        diameter 6.6 cm, height 12.2 cm, rolled rims, necked top, recessed lid and base
     smartphone 15.0 x 7.2 x 0.8 cm slab, 0.9 cm plan corner radius, rounded 3 mm edges
-    apple      diameter 8.0 cm, height ~7.6 cm, dimples at stem and calyx, 1.2 cm stem
-    doorknob   rose plate 6.0 cm x 0.8 cm, shaft 1.8 cm x 2.6 cm, knob 5.6 cm; height 8.6 cm
+    apple      diameter 8.0 cm, height 7.3 cm, dimples at stem and calyx, 1.2 cm stem
+    doorknob   rose plate 6.0 cm x 0.8 cm, shaft 1.8 cm x 2.6 cm, knob 5.6 cm; height 7.9 cm
     torus      major radius 5.5 cm, tube radius 2.0 cm (outer diameter 15 cm), lying flat
 """
 from __future__ import annotations
@@ -89,7 +89,7 @@ def _smooth_min(a, b, k):
 def _marching_cubes(sdf: Callable[[np.ndarray], np.ndarray], lo, hi, pitch):
     import trimesh
     from skimage import measure
-    lo = np.asarray(lo, dtype=np.float64) - 2 * pitch
+    lo = np.asarray(lo, dtype=np.float64) - 2.37 * pitch         # off-grid: no exact zeros
     hi = np.asarray(hi, dtype=np.float64) + 2 * pitch
     dims = np.ceil((hi - lo) / pitch).astype(int) + 1
     axes = [lo[i] + pitch * np.arange(dims[i]) for i in range(3)]
@@ -127,7 +127,7 @@ def _mug():
 
     lo = [-r_out, -r_out, 0.0]
     hi = [r_out + handle_major + handle_minor, r_out, height]
-    return _marching_cubes(sdf, lo, hi, pitch=0.0015)
+    return _marching_cubes(sdf, lo, hi, pitch=0.002)
 
 
 def _can():
@@ -172,7 +172,7 @@ def _apple():
     # (rho, z) profile from the calyx dimple (bottom) to the stem top; bulges at 60 % height
     t = np.linspace(0, 1, 40)
     z = 0.004 + 0.068 * t
-    rho = 0.040 * np.sin(np.pi * (0.06 + 0.9 * t)) ** 0.75 * (1 + 0.06 * np.sin(np.pi * t))
+    rho = 0.0378 * np.sin(np.pi * (0.06 + 0.9 * t)) ** 0.75 * (1 + 0.06 * np.sin(np.pi * t))
     body = np.stack([rho, z], 1)
     prof = np.concatenate([
         [[0.0, 0.010]],                                                # calyx dimple bottom

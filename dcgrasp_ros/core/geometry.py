@@ -17,6 +17,7 @@ Only numpy, scipy, torch and (for meshes) trimesh are used; no ``rtree``/``embre
 """
 from __future__ import annotations
 
+import functools
 from typing import Optional, Tuple, Union
 
 import numpy as np
@@ -481,7 +482,7 @@ def closest_point_on_triangles(query: np.ndarray, tri: np.ndarray) -> np.ndarray
 
 
 def winding_number(vertices: np.ndarray, faces: np.ndarray, query: np.ndarray,
-                   chunk_elements: int = 1 << 22) -> np.ndarray:
+                   chunk_elements: int = 1 << 18) -> np.ndarray:
     """Generalised winding number (Jacobson et al. 2013) of a triangle mesh at each query:
     ``sum_f Omega_f(q) / 4 pi`` with the solid angle of Van Oosterom and Strackee. 1 inside a
     closed outward-oriented mesh, 0 outside (robust to small holes). ``(Q,)``."""
@@ -489,14 +490,16 @@ def winding_number(vertices: np.ndarray, faces: np.ndarray, query: np.ndarray,
     f = np.asarray(faces, dtype=np.int64)
     q = np.asarray(query, dtype=np.float64).reshape(-1, 3)
     tri = v[f]                                                         # (F, 3, 3)
+    ta, tb, tc = tri[:, 0], tri[:, 1], tri[:, 2]
     out = np.zeros(q.shape[0])
     chunk = max(1, chunk_elements // max(1, f.shape[0]))
+    dot = functools.partial(np.einsum, 'ijk,ijk->ij')
     for s in range(0, q.shape[0], chunk):
-        r = tri[None] - q[s:s + chunk, None, None]                     # (c, F, 3, 3)
-        a, b, c = r[..., 0, :], r[..., 1, :], r[..., 2, :]
-        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-        det = (a * np.cross(b, c)).sum(-1)
-        den = la * lb * lc + (a * b).sum(-1) * lc + (b * c).sum(-1) * la + (c * a).sum(-1) * lb
+        qc = q[s:s + chunk, None]                                      # (c, 1, 3)
+        a, b, c = ta - qc, tb - qc, tc - qc                            # (c, F, 3)
+        la, lb, lc = np.sqrt(dot(a, a)), np.sqrt(dot(b, b)), np.sqrt(dot(c, c))
+        det = dot(a, np.cross(b, c))
+        den = la * lb * lc + dot(a, b) * lc + dot(b, c) * la + dot(c, a) * lb
         out[s:s + chunk] = np.arctan2(det, den).sum(-1) / (2.0 * np.pi)
     return out
 

@@ -85,6 +85,9 @@ def guided_x0(model: Denoiser, x_t: Tensor, t: Tensor, bps: Tensor, rest_vertice
 # --------------------------------------------------------------------------------------------
 # Distance-Profile guidance
 # --------------------------------------------------------------------------------------------
+DP_GUIDANCE_TARGETS = ('all', 'profile', 'pose')
+
+
 @dataclass(frozen=True)
 class DPGuidanceConfig:
     """Distance-Profile guidance of the predicted x0.
@@ -98,8 +101,13 @@ class DPGuidanceConfig:
     num_steps: int = 1
     max_timestep: int | None = None     # None: every step
     max_grad_norm: float = 1.0          # per-sample clip of the gradient (normalised units)
+    target: str = 'all'                 # what moves: 'all', 'profile' (D only) or 'pose' (gamma, theta)
 
     def __post_init__(self):
+        if self.target not in DP_GUIDANCE_TARGETS:
+            raise ValueError(f'DPGuidanceConfig.target={self.target!r}: expected one of {DP_GUIDANCE_TARGETS}')
+        if self.max_timestep is not None and (not isinstance(self.max_timestep, int) or self.max_timestep < 0):
+            raise ValueError(f'DPGuidanceConfig.max_timestep={self.max_timestep!r}: expected None or an int >= 0')
         _check_scale('DPGuidanceConfig.scale', self.scale, 0.0, 1e3)
         if not isinstance(self.num_steps, int) or not 1 <= self.num_steps <= 100:
             raise ValueError(f'DPGuidanceConfig.num_steps={self.num_steps!r}: expected an int in [1, 100]')

@@ -254,7 +254,11 @@ class Denoiser(nn.Module):
             if isinstance(m, nn.Linear):
                 nn.init.xavier_uniform_(m.weight)
                 nn.init.zeros_(m.bias)
-        for p in (self.token_embed, self.cond_embed, self.null_shape, self.null_pose):
+        # token-type / joint embeddings at the scale of the encoded tokens: the joint tokens share
+        # one encoder and one head, so their embedding is what tells the joints apart
+        nn.init.normal_(self.token_embed, std=0.5)
+        nn.init.normal_(self.cond_embed, std=0.5)
+        for p in (self.null_shape, self.null_pose):
             nn.init.normal_(p, std=0.02)
         for blk in self.blocks:                                             # adaLN-Zero
             nn.init.zeros_(blk.adaLN[-1].weight)

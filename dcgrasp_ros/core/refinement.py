@@ -50,6 +50,8 @@ from torch import Tensor
 
 from . import geometry
 from .constants import NUM_BETAS, NUM_JOINTS
+from .lbs import batch_rigid_transform, pose_features
+from .rotation import axis_angle_to_matrix
 
 __all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
            'penetration_depth', 'LOSS_NAMES']
@@ -234,13 +236,56 @@ def penetration_depth(vertices: Tensor, points: Tensor, normals: Tensor) -> Tens
         return (-sd).clamp_min(0.0).amax(dim=1)
 
 
+class _SubsetSkin:
+    """Linear blend skinning of a fixed vertex subset with ``beta`` fixed (the loop's hand).
+
+    Same kinematics as ``HandModel.forward`` (``lbs.batch_rigid_transform`` on the rest joints
+    of the fixed shape, the same skinning weights and pose blend shapes), evaluated only for
+    the ``ids`` vertices. Their normals are the rest-pose mesh normals rotated by the blended
+    skinning rotation (the usual LBS normal approximation; exact for rigidly attached
+    vertices), which is all the collision sign test needs.
+    """
+
+    def __init__(self, hand, shape: Tensor, ids: Tensor):
+        B = shape.shape[0]
+        with torch.no_grad():
+            zeros_t = torch.zeros(B, 3, dtype=shape.dtype, device=shape.device)
+            zeros_p = torch.zeros(B, NUM_JOINTS, 3, dtype=shape.dtype, device=shape.device)
+            rest = hand(zeros_t, zeros_p, shape)                        # zero pose = v_shaped
+            v_shaped = hand.rest_vertices(shape)                        # (B, S, 3) metres
+            self.j_rest = torch.einsum('bsk,js->bjk', v_shaped, hand.J_regressor)  # (B, 16, 3)
+            self.v = v_shaped[:, ids].contiguous()                      # (B, M, 3)
+            self.n = rest.normals[:, ids].contiguous()                  # (B, M, 3)
+            self.w = hand.weights[ids].contiguous()                     # (M, 16)
+            pd = getattr(hand, 'posedirs', None)
+            self.pd = None
+            if pd is not None:
+                S = hand.num_vertices
+                self.pd = pd.reshape(pd.shape[0], S, 3)[:, ids].reshape(pd.shape[0], -1)
+        self.parents = hand.parents
+
+    def __call__(self, translation: Tensor, pose: Tensor):
+        B = pose.shape[0]
+        rot = axis_angle_to_matrix(pose)                                # (B, 16, 3, 3)
+        v = self.v
+        if self.pd is not None:
+            v = v + (pose_features(rot) @ self.pd).view(B, -1, 3)      # pose blend shapes
+        j_posed, A = batch_rigid_transform(rot, self.j_rest, self.parents)  # (B,16,3), (B,16,4,4)
+        T = torch.einsum('sj,bjkl->bskl', self.w, A[:, :, :3])          # (B, M, 3, 4)
+        R = T[..., :3]                                                  # (B, M, 3, 3)
+        verts = (R @ v[..., None])[..., 0] + T[..., 3] + translation[:, None]   # (B, M, 3) m
+        nrm = (R @ self.n[..., None])[..., 0]                           # (B, M, 3)
+        nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        root = j_posed[:, 0] + translation                              # (B, 3) wrist
+        return verts, nrm, root
+
+
 class _Energy:
-    """Evaluates the per-candidate terms of L_opt (shared by the loop and the final pass)."""
+    """Evaluates the per-candidate terms of L_opt on the subset hand (the loop's objective)."""
 
     def __init__(self, hand, shape, target_profile, target_root, pose_hat, points, normals,
                  config, query_ids):
         self.hand = hand
-        self.shape = shape                                        # (B, 10)
         self.target = target_profile                              # (B, k) metres
         self.target_root = target_root                            # (B,) metres
         self.pose_hat = pose_hat                                  # (B, 16, 3) rad
@@ -248,21 +293,19 @@ class _Energy:
         self.normals = normals                                    # (P', 3)
         self.cfg = config
         self.k = target_profile.shape[1]
-        self.query_ids = query_ids                                # (k + M,) profile first
+        self.skin = _SubsetSkin(hand, shape, query_ids)           # profile ids first
         w = torch.exp(-config.delta * target_profile ** 2)        # (B, k)
         self.w = w
         self.w_norm = w.sum(1) + 1e-9                             # (B,)
 
     def __call__(self, translation, pose) -> dict:
         cfg = self.cfg
-        out = self.hand(translation, pose, self.shape)
-        verts = out.vertices[:, self.query_ids]                   # (B, k+M, 3) metres
-        vnorm = out.normals[:, self.query_ids]                    # (B, k+M, 3)
+        verts, vnorm, root = self.skin(translation, pose)         # (B, k+M, 3) x2, (B, 3)
         # hand -> object signed distances; the first k are the Distance Profile D_opt
         sd, _ = geometry.signed_distance(verts, self.points, self.normals)  # (B, k+M)
         d_opt = sd[:, :self.k]                                     # (B, k) metres
         l_ge = (self.w * (d_opt - self.target) ** 2).sum(1) / self.w_norm   # (B,)
-        r_opt = geometry.root_distance(out.joints[:, 0], self.points)       # (B,) metres
+        r_opt = geometry.root_distance(root, self.points)         # (B,) metres
         l_root = (r_opt - self.target_root) ** 2
         l_reg = ((pose[:, 1:] - self.pose_hat[:, 1:]) ** 2).sum((1, 2))     # (B,) rad^2
         # object -> hand: each object point against its nearest hand vertex, hand normals
@@ -276,7 +319,6 @@ class _Energy:
         terms = {n: torch.nan_to_num(v, nan=1e6, posinf=1e6, neginf=1e6) for n, v in terms.items()}
         terms['total'] = (terms['ge'] + cfg.w_root * terms['root'] + cfg.w_reg * terms['reg']
                           + cfg.w_col * terms['col'] + cfg.w_limit * terms['limit'])
-        terms['_vertices'] = out.vertices
         return terms
 
 
@@ -379,7 +421,6 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
         total = terms['total']                                    # (B,)
         if initial_losses is None:
             initial_losses = {n: terms[n].detach().clone() for n in LOSS_NAMES}
-            initial_pen = penetration_depth(terms['_vertices'].detach(), points, normals)
         with torch.no_grad():
             cur = total.detach()
             finite = torch.isfinite(cur) & torch.isfinite(t_var).all(1) \
@@ -426,7 +467,9 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     with torch.no_grad():
         final = energy(best_t, best_p)
         losses = {n: final[n].detach() for n in LOSS_NAMES}
-        max_pen = penetration_depth(final['_vertices'], points, normals)
+        verts = hand(best_t, best_p, shape).vertices                     # (B, S, 3) full mesh
+        max_pen = penetration_depth(verts, points, normals)
+        initial_pen = penetration_depth(hand(translation, pose, shape).vertices, points, normals)
         failed = (max_pen > cfg.tau_col + cfg.fail_margin_m) | ~torch.isfinite(losses['total'])
     return RefinementResult(
         translation=best_t, pose=best_p, losses=losses, iterations=it, converged=converged,

@@ -130,7 +130,7 @@ MODEL_PRESETS: dict[str, dict[str, Any]] = {
 }
 TRAIN_PRESETS: dict[str, dict[str, Any]] = {
     'tiny': dict(steps=200, batch_size=16, lr=2e-3, warmup_steps=10, checkpoint_every=100, log_every=10,
-                 ema_decay=0.9),
+                 ema_decay=0.9, num_threads=1),
     'small': dict(steps=4000, batch_size=256, lr=1.5e-3, warmup_steps=200),
     'default': dict(steps=6000, batch_size=256, lr=1e-3, warmup_steps=200),
     'large': dict(steps=100_000, batch_size=1024, lr=4e-4, warmup_steps=2000, ema_decay=0.9999,
@@ -188,7 +188,9 @@ def synthetic_corpus(num_samples: int = 64, *, num_objects: int = 8, profile_siz
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     r = rng.uniform(0.0, 0.06, N)
     trans = -d * (r[:, None] + 0.05) + 0.01 * bps[obj, :3]
-    pose = 0.3 * rng.normal(0, 1, (N, NUM_JOINTS, 3))
+    feats = np.concatenate([d, 20.0 * r[:, None], shape[:, :3], 10.0 * bps[obj, :2]], axis=1)  # (N, 9)
+    w = rng.normal(0, 0.5, (feats.shape[1], NUM_JOINTS * 3))
+    pose = 0.4 * np.tanh(feats @ w).reshape(N, NUM_JOINTS, 3)      # finger pose: smooth in the conditions
     pose[:, 0] = d * 1.0
     from dcgrasp_ros.core.rotation import axis_angle_to_rot6d
     rot6d = axis_angle_to_rot6d(torch.from_numpy(pose)).numpy()
@@ -682,7 +684,7 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
             for be, bm in zip(ema.buffers(), model.buffers()):
                 be.copy_(bm)
         for k, v in {'loss': loss, **parts}.items():
-            window[k] = window.get(k, 0.0) + float(v)
+            window[k] = window.get(k, 0.0) + float(v.detach())
         window_n += 1
         done = step + 1
         if done % config.log_every == 0 or done == config.steps:

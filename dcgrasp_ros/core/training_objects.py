@@ -46,6 +46,8 @@ FAMILIES = (
 
 MIN_EXTENT_M = 0.03
 MAX_EXTENT_M = 0.25
+MIN_FEATURE_M = 0.003
+"""Smallest half-thickness (radius of bars, handles, torus tubes; half a slab) after scaling."""
 GRID_PAD_M = 0.02
 """Margin of the SDF grid around the object's bounding box."""
 NUM_POINTS = 2048
@@ -378,6 +380,14 @@ _FAMILY_FNS = {
 }
 
 
+_EXTENT_RANGE_M = {
+    'slab': (0.05, MAX_EXTENT_M), 'bottle': (0.07, MAX_EXTENT_M), 'vase': (0.06, MAX_EXTENT_M),
+    'bar': (0.06, MAX_EXTENT_M), 'handle': (0.05, 0.2), 'cup': (0.06, 0.16),
+    'torus': (0.04, 0.2),
+}
+"""Largest-extent range per family (others: 3-25 cm), so thin parts stay graspable."""
+
+
 # ---------------------------------------------------------------------------------------
 # Building an object
 # ---------------------------------------------------------------------------------------
@@ -403,18 +413,23 @@ def farthest_point_indices(points: np.ndarray, count: int,
     num = len(points)
     if count >= num:
         return np.arange(num)
-    pts = np.ascontiguousarray(points, dtype=np.float32)
+    x, y, z = (np.ascontiguousarray(points[:, i], dtype=np.float32) for i in range(3))
     idx = np.empty(count, dtype=np.int64)
     idx[0] = int(rng.integers(0, num))
     dist = np.full(num, np.inf, dtype=np.float32)
-    buf = np.empty_like(pts)
-    d = np.empty(num, dtype=np.float32)
+    d, t = np.empty(num, dtype=np.float32), np.empty(num, dtype=np.float32)
     for i in range(count):
         if i:
             idx[i] = int(np.argmax(dist))
-        np.subtract(pts, pts[idx[i]], out=buf)
-        np.multiply(buf, buf, out=buf)
-        np.sum(buf, axis=1, out=d)
+        j = idx[i]
+        np.subtract(x, x[j], out=d)
+        np.multiply(d, d, out=d)
+        np.subtract(y, y[j], out=t)
+        np.multiply(t, t, out=t)
+        d += t
+        np.subtract(z, z[j], out=t)
+        np.multiply(t, t, out=t)
+        d += t
         np.minimum(dist, d, out=dist)
     return idx
 
@@ -485,7 +500,7 @@ def _params_digest(family: str, params: dict) -> str:
 
 def make_training_object(family: str, rng: np.random.Generator, *,
                          num_points: int = NUM_POINTS,
-                         max_grid_nodes: int = 900_000) -> TrainingObject:
+                         max_grid_nodes: int = 500_000) -> TrainingObject:
     """Build one object of ``family`` from ``rng`` (see the module docstring)."""
     if family not in _FAMILY_FNS:
         raise ValueError(f'family: {family!r} is not one of {FAMILIES}')
@@ -493,8 +508,12 @@ def make_training_object(family: str, rng: np.random.Generator, *,
         raise ValueError(f'num_points: {num_points} outside [32, 100000]')
     base_f, half, params, min_feature = _FAMILY_FNS[family](rng)
     half = np.asarray(half, dtype=np.float64)
-    extent_m = _log_uniform(rng, MIN_EXTENT_M, MAX_EXTENT_M)
+    lo_m, hi_m = _EXTENT_RANGE_M.get(family, (MIN_EXTENT_M, MAX_EXTENT_M))
+    extent_m = _log_uniform(rng, lo_m, hi_m)
     scale = extent_m / (2.0 * float(half.max()))
+    if min_feature * scale < MIN_FEATURE_M:                      # thin parts stay >= 6 mm
+        extent_m = min(MAX_EXTENT_M, extent_m * MIN_FEATURE_M / (min_feature * scale))
+        scale = extent_m / (2.0 * float(half.max()))
     upright = 0.6 if family in ('bottle', 'vase', 'cup', 'frustum', 'cylinder') else 0.3
     rot = _random_rotation(rng, upright)
 
@@ -505,12 +524,17 @@ def make_training_object(family: str, rng: np.random.Generator, *,
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
     box = np.abs((corners * half * scale) @ rot.T).max(axis=0)   # (3,) rotated AABB half
     lo, hi = -box - GRID_PAD_M, box + GRID_PAD_M
-    spacing = float(np.clip(min(extent_m / 64.0, min_feature * scale / 2.5), 6e-4, 4e-3))
+    spacing = float(np.clip(min(extent_m / 56.0, min_feature * scale / 2.0), 1e-3, 4e-3))
     spacing = max(spacing, float(np.prod(hi - lo) / max_grid_nodes) ** (1.0 / 3.0))
+    # A sub-voxel offset keeps axis-aligned faces off the grid planes (marching cubes
+    # makes degenerate, non-manifold triangles where the implicit is exactly zero at nodes).
+    lo = lo - spacing * np.array([0.371, 0.529, 0.613])
     shape = tuple(int(n) for n in np.ceil((hi - lo) / spacing).astype(int) + 1)
     axes = [lo[i] + spacing * np.arange(shape[i]) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
     values = implicit(grid).reshape(shape)                       # (N0, N1, N2)
+    tiny = 1e-3 * spacing
+    values = np.where(np.abs(values) < tiny, np.where(values < 0.0, -tiny, tiny), values)
 
     if family == 'convex_hull':
         hull_pts = np.asarray(params['points']) * scale @ rot.T
@@ -518,21 +542,27 @@ def make_training_object(family: str, rng: np.random.Generator, *,
     else:
         verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=(spacing,) * 3)
         mesh = trimesh.Trimesh(verts + lo, faces, process=True)
+        mesh.update_faces(mesh.nondegenerate_faces())
+        mesh.remove_unreferenced_vertices()
+    if not mesh.is_watertight:
+        raise RuntimeError(f'{family}: mesh is not watertight (params {params})')
     if mesh.volume < 0.0:
         mesh.invert()
-    centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
-    mesh.apply_translation(-centre)
-    origin = lo - centre
-    sdf = _grid_sdf(mesh, origin, spacing, shape, values, rng)
-
+    sdf = _grid_sdf(mesh, lo, spacing, shape, values, rng)
     dense_pts, dense_nrm = _sample_surface(mesh, 4 * num_points, rng)
     keep = farthest_point_indices(dense_pts, num_points, rng)
+    points, normals = dense_pts[keep], dense_nrm[keep]
+    # Object-centric frame: the cloud's bounding-box centre at the origin, as the pipeline
+    # centres a cloud at inference.
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    mesh.apply_translation(-centre)
+    sdf = GridSDF(values=sdf.values, origin=sdf.origin - centre, spacing=sdf.spacing)
     params = dict(params, scale=scale, extent_m=extent_m, rotation=rot.tolist(),
                   centre=centre.tolist())
     return TrainingObject(
         object_id=f'{family}-{_params_digest(family, params)}', family=family, params=params,
-        mesh=mesh, points=dense_pts[keep].astype(np.float32),
-        normals=dense_nrm[keep].astype(np.float32), sdf=sdf,
+        mesh=mesh, points=(points - centre).astype(np.float32),
+        normals=normals.astype(np.float32), sdf=sdf,
         extent=(mesh.bounds[1] - mesh.bounds[0]))
 
 
@@ -554,4 +584,10 @@ def sample_training_object(rng: np.random.Generator, family: str | None = None,
         raise ValueError(f'rng: expected numpy.random.Generator, got {type(rng).__name__}')
     if family is None:
         family = FAMILIES[int(rng.integers(0, len(FAMILIES)))]
-    return make_training_object(family, rng, **kwargs)
+    for attempt in range(4):
+        try:
+            return make_training_object(family, rng, **kwargs)
+        except RuntimeError:             # a rare non-manifold marching-cubes mesh: redraw
+            if attempt == 3:
+                raise
+    raise AssertionError('unreachable')
