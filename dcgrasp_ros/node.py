@@ -247,6 +247,8 @@ class GraspNode(Node):
                 self._publish_result(conv.error_result_dict(
                     job.request_id, 'internal error in the node (see its log)',
                     'pipeline_error', frame_id=job.cloud.frame_id, stamp=job.cloud.stamp))
+            finally:
+                self._queue.task_done()
 
     def _process(self, job: Job) -> None:
         started = time.monotonic()
@@ -295,6 +297,10 @@ class GraspNode(Node):
         self.get_logger().info(
             f'request {job.request_id!r}: {len(out["grasps"])} grasps, best #{out["best_index"]}, '
             f'{done - job.received:.2f} s')
+
+    def idle(self) -> bool:
+        """No request waiting or being computed (everything answered and published)."""
+        return self._queue.unfinished_tasks == 0
 
     # ------------------------------------------------------------------ shutdown
 

@@ -69,7 +69,7 @@ def _tiny_config() -> bm.BenchmarkConfig:
                    ablation=tuple(v for v in cfg.ablation if v.name in keep), ablation_objects=('apple',),
                    root_distances_m=(0.05, 0.08, 0.11), refinement_iterations=2, num_points=512,
                    speed=bm.SpeedConfig(num_samples=(1, 2), cloud_sizes=(1_000, 4_000), ddim_steps=(2, 4),
-                                        repeats=1, repeats_large=1))
+                                        repeats=1, repeats_large=1, reference_samples=2))
 
 
 @pytest.fixture(scope='module')

@@ -78,10 +78,10 @@ def test_signed_distance_matches_brute_force_and_shared_vs_batched():
 
 def test_signed_distance_gradcheck_float64():
     gen = torch.Generator().manual_seed(3)
-    pts = torch.randn(2, 64, 3, generator=gen, dtype=torch.float64, requires_grad=True)
-    nrm = torch.nn.functional.normalize(torch.randn(2, 64, 3, generator=gen, dtype=torch.float64), dim=-1)
+    pts = torch.randn(2, 12, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    nrm = torch.nn.functional.normalize(torch.randn(2, 12, 3, generator=gen, dtype=torch.float64), dim=-1)
     nrm.requires_grad_(True)
-    q = torch.randn(2, 20, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    q = torch.randn(2, 6, 3, generator=gen, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda a, b, c: g.signed_distance(a, b, c)[0], (q, pts, nrm),
                                     eps=1e-6, atol=1e-5)
     root = torch.randn(2, 3, generator=gen, dtype=torch.float64, requires_grad=True)

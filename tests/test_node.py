@@ -154,6 +154,8 @@ def good_cloud(grasp):
     pts, nrm = sphere_cloud()
     msg = conv.arrays_to_pointcloud2(pts, nrm, frame_id='object_frame',
                                      stamp={'sec': 42, 'nanosec': 7})
+    assert h.ros.spin_until(node.idle, 60.0)
+    h.ros.spin_for(0.3)  # late mesh topics of an earlier test
     h.send_cloud(node, msg)
     h.clear()
     return pts

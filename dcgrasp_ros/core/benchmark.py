@@ -214,6 +214,7 @@ class SpeedConfig:
     ddim_steps: Tuple[int, ...] = (10, 25, 50, 100)
     repeats: int = 5
     repeats_large: int = 2        # for clouds of >= 100k points
+    reference_samples: int = 8    # N of the cloud-size and DDIM-step measurements
     object_name: str = 'mug'
 
 
@@ -862,7 +863,8 @@ class BenchmarkRunner:
         self.notes: List[str] = []
         self.errors: List[dict] = []
         self.evaluator = Evaluator(config, device=device)
-        self._pipelines: Dict[Tuple, Any] = {}
+        self._pipelines: Dict[str, Any] = {}
+        self._configs: Dict[Tuple, Tuple[Any, List[str]]] = {}
         self._load_s: Dict[str, float] = {}
         self._div_buffer: Dict[str, List[dict]] = {}
         self.phase_s: Dict[str, float] = {}
@@ -874,16 +876,27 @@ class BenchmarkRunner:
 
     # -- pipelines ---------------------------------------------------------------------
     def pipeline(self, model: str, variant: Optional[AblationVariant] = None):
-        key = (model, variant.name if variant else None)
-        if key not in self._pipelines:
-            ck = self.checkpoint if model == 'ours' else self.baseline_checkpoint
+        """(pipeline, config, notes) of a model with a variant's configuration applied. One
+        pipeline per model: variants are switched with ``update_config`` (same checkpoint and
+        device), so the model is loaded and warmed up once."""
+        ck = self.checkpoint if model == 'ours' else self.baseline_checkpoint
+        vkey = variant.name if variant else None
+        if (model, vkey) not in self._configs:
             notes: List[str] = []
-            cfg = make_pipeline_config(ck, self.device, self.config, variant, notes, baseline=model == 'baseline')
+            self._configs[(model, vkey)] = (make_pipeline_config(ck, self.device, self.config, variant, notes,
+                                                                 baseline=model == 'baseline'), notes)
+        cfg, notes = self._configs[(model, vkey)]
+        if model not in self._pipelines:
             t0 = time.perf_counter()
-            self._pipelines[key] = (make_pipeline(cfg), cfg, notes)
-            if variant is None:
-                self._load_s[model] = time.perf_counter() - t0
-        return self._pipelines[key]
+            self._pipelines[model] = make_pipeline(cfg)
+            self._load_s[model] = time.perf_counter() - t0
+        pipe = self._pipelines[model]
+        if pipe.config != cfg:
+            if hasattr(pipe, 'update_config'):
+                pipe.update_config(cfg)
+            else:
+                pipe = self._pipelines[model] = make_pipeline(cfg)
+        return pipe, cfg, notes
 
     def variant(self, name: Optional[str]) -> Optional[AblationVariant]:
         if name is None:
@@ -1086,7 +1099,7 @@ class BenchmarkRunner:
         from tqdm.auto import tqdm
         sp = self.config.speed
         out: Dict[str, Any] = {'device': self.device, 'machine': describe_machine(self.device)}
-        fresh = ('ours', None) not in self._pipelines
+        fresh = 'ours' not in self._pipelines
         t0 = time.perf_counter()
         pipe, cfg, _ = self.pipeline('ours')
         out['model_load_s'] = time.perf_counter() - t0 if fresh else self._load_s.get('ours')
@@ -1122,7 +1135,7 @@ class BenchmarkRunner:
             return entry
 
         # warm-up
-        pipe.generate(mesh_cloud.points, mesh_cloud.normals, _request(ctrl, 8, 1))
+        pipe.generate(mesh_cloud.points, mesh_cloud.normals, _request(ctrl, sp.reference_samples, 1))
         bar.update(1)
         out['num_samples'] = []
         for n in sp.num_samples:
@@ -1133,7 +1146,7 @@ class BenchmarkRunner:
         for c in sp.cloud_sizes:
             pts, nrm = sample_surface(mesh_cloud.mesh, c, rng_for(self.config.seed, 'speed-cloud', c))
             reps = sp.repeats_large if c >= 100_000 else sp.repeats
-            e = measure(pipe, pts, nrm, 8, reps, f'{c} points')
+            e = measure(pipe, pts, nrm, sp.reference_samples, reps, f'{c} points')
             e['points'] = c
             out['cloud_size'].append(e)
             del pts, nrm
@@ -1145,13 +1158,13 @@ class BenchmarkRunner:
             for s in sp.ddim_steps:
                 try:
                     p, _, _ = self.pipeline('ours', AblationVariant(f'ddim{s}', pipeline=(('ddim_steps', s),)))
-                    p.generate(mesh_cloud.points, mesh_cloud.normals, _request(ctrl, 8, 1))  # warm
-                    e = measure(p, mesh_cloud.points, mesh_cloud.normals, 8, sp.repeats, f'DDIM {s}')
+                    e = measure(p, mesh_cloud.points, mesh_cloud.normals, sp.reference_samples, sp.repeats,
+                                f'DDIM {s}')
                 except Exception as exc:
                     e = {'error': f'{type(exc).__name__}: {exc}', 'repeats': 0}
                 e['ddim_steps'] = s
                 out['ddim_steps'].append(e)
-                self._pipelines.pop(('ours', f'ddim{s}'), None)
+            self.pipeline('ours')                                  # back to the default settings
         bar.close()
         out['pipeline_config'] = _jsonable(cfg)
         return out
@@ -1226,7 +1239,7 @@ class BenchmarkRunner:
             self.phase_s['speed'] = time.perf_counter() - t0
         else:
             result['speed'] = None
-        for _k, (_p, _c, notes) in self._pipelines.items():
+        for _k, (_c, notes) in self._configs.items():
             for n in notes:
                 if n not in self.notes:
                     self.notes.append(n)

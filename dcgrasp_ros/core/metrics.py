@@ -32,7 +32,8 @@ reported unit in each field name):
   closed mesh without self-intersections); count x pitch^3.
 * Simulation displacement (``sim_displacement_cm``, GraspTTA / OakInk protocol): PyBullet DIRECT,
   the hand a static (mass 0) concave triangle mesh, the object a dynamic rigid body of mass 1 kg
-  (V-HACD decomposition via ``pybullet.vhacd`` when it works, else the convex hull) with its
+  (its convex hull, at most 64 vertices; ``sim_decomposition="vhacd"`` uses ``pybullet.vhacd``
+  convex parts as GraspTTA does, which is much slower to prepare, once per object) with its
   centre of mass at the mesh's volume centroid, lateral friction 3 on both, gravity 9.8 m/s^2
   along -z of the object frame, dt 1/240 s, 35 steps, no damping; the result is the distance the
   object's centre of mass moved. ``None`` when pybullet is not installed.
@@ -57,6 +58,7 @@ from . import geometry
 THRESHOLDS_M = {'': 0.01, '_5mm': 0.005, '_2mm': 0.002}
 """Pen / F-Con thresholds by field suffix: paper 1 cm, plus 5 mm and 2 mm."""
 VCON_THRESHOLD_M = 0.01
+SIM_MAX_HULL_VERTICES = 64
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,7 @@ class MetricsConfig:
     sim_gravity: float = 9.8
     sim_friction: float = 3.0
     sim_object_mass: float = 1.0
-    sim_decomposition: str = 'vhacd'       # 'vhacd' (falls back to 'convex') or 'convex'
+    sim_decomposition: str = 'convex'      # or 'vhacd' (GraspTTA; ~minutes for a 35k-face mesh)
 
     def __post_init__(self):
         if not (self.volume_pitch_m > 0 and math.isfinite(self.volume_pitch_m)):
@@ -311,7 +313,18 @@ def _object_parts(obj: ObjectContext, decomposition: str):
             parts = None
     if not parts:
         parts = [np.asarray(trimesh.convex.convex_hull(mesh.vertices).vertices)]
-    return parts, com
+    return [_simplify_hull(p) for p in parts], com
+
+
+def _simplify_hull(vertices: np.ndarray, max_vertices: int = SIM_MAX_HULL_VERTICES) -> np.ndarray:
+    """At most ``max_vertices`` hull vertices (farthest point sampling): contact generation
+    against the concave hand costs grow with the hull size (thousands of vertices make a step
+    take ~0.2 s; 64 keep it at ~1 ms) while the shape changes by well under a millimetre."""
+    import trimesh
+    hull = np.asarray(trimesh.convex.convex_hull(vertices).vertices)
+    if hull.shape[0] > max_vertices:
+        hull = hull[geometry.farthest_point_indices(hull, max_vertices)]
+    return hull
 
 
 def simulation_displacement_cm(hand_vertices, hand_faces, obj: ObjectContext,

@@ -50,7 +50,7 @@ from torch import Tensor
 
 from . import geometry
 from .constants import NUM_BETAS, NUM_JOINTS
-from .lbs import batch_rigid_transform, pose_features
+from .lbs import pose_features
 from .rotation import axis_angle_to_matrix
 
 __all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
@@ -98,10 +98,13 @@ class RefinementConfig:
     """Steps without sufficient improvement before a candidate is frozen."""
     min_iterations: int = 20
     """No candidate stops before this many steps."""
-    max_object_points: int = 768
+    max_object_points: int = 512
     """Object points used inside the loop (random subset of the cloud when larger)."""
-    num_collision_vertices: int = 320
+    num_collision_vertices: int = 256
     """Hand vertices (besides the k profile vertices) used for collisions (FPS subset)."""
+    nn_refresh: int = 1
+    """Nearest-neighbour correspondences are recomputed every ``nn_refresh`` steps (1: every
+    step); the signed distances themselves are recomputed from the posed hand every step."""
     max_grad_norm: float = 1.0
     """Per-candidate gradient-norm clip (after the non-finite entries are zeroed)."""
     fail_margin_m: float = 1e-3
@@ -129,6 +132,8 @@ class RefinementConfig:
               and self.max_object_points >= 16, 'integer >= 16')
         check('num_collision_vertices', isinstance(self.num_collision_vertices, int)
               and self.num_collision_vertices >= 0, 'integer >= 0')
+        check('nn_refresh', isinstance(self.nn_refresh, int) and self.nn_refresh >= 1,
+              'integer >= 1')
         check('max_grad_norm', self.max_grad_norm > 0 and math.isfinite(self.max_grad_norm), '> 0')
 
     def replace(self, **changes) -> 'RefinementConfig':
@@ -225,25 +230,44 @@ def _hand_dtype(hand) -> torch.dtype:
     return torch.float32
 
 
-def penetration_depth(vertices: Tensor, points: Tensor, normals: Tensor) -> Tensor:
-    """Deepest hand vertex inside the object: ``max(0, max_v -<n_nn, v - p_nn>)``.
+def penetration_depth(vertices: Tensor, points: Tensor, normals: Tensor,
+                      _nn: '_NearestNeighbours | None' = None) -> Tensor:
+    """Deepest hand vertex inside the object: ``max(0, max_v -<n_nn, v - p_nn>)`` with the
+    nearest object point ``p_nn`` (the signed distance of ``geometry.signed_distance``).
 
     vertices (B, S, 3), points (P, 3), normals (P, 3) -> (B,) metres.
     """
     with torch.no_grad():
-        sd, _ = geometry.signed_distance(vertices, points, normals)   # (B, S) metres
+        nn = _nn if _nn is not None else _NearestNeighbours(points)
+        idx = nn.to_object(vertices).to(vertices.device)               # (B, S)
+        sd = ((vertices - points[idx]) * normals[idx]).sum(-1)         # (B, S) metres
         sd = torch.nan_to_num(sd, nan=0.0, posinf=0.0, neginf=0.0)
         return (-sd).clamp_min(0.0).amax(dim=1)
+
+
+def _levels(parents) -> list[tuple[Tensor, Tensor]]:
+    """Joints grouped by depth in the kinematic tree: [(joint ids, parent ids), ...] for
+    depth 1, 2, ... (the root, depth 0, is handled separately)."""
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    out = []
+    for lvl in range(1, max(depth) + 1):
+        js = [j for j in range(len(parents)) if depth[j] == lvl]
+        out.append((torch.tensor(js), torch.tensor([parents[j] for j in js])))
+    return out
 
 
 class _SubsetSkin:
     """Linear blend skinning of a fixed vertex subset with ``beta`` fixed (the loop's hand).
 
-    Same kinematics as ``HandModel.forward`` (``lbs.batch_rigid_transform`` on the rest joints
-    of the fixed shape, the same skinning weights and pose blend shapes), evaluated only for
-    the ``ids`` vertices. Their normals are the rest-pose mesh normals rotated by the blended
-    skinning rotation (the usual LBS normal approximation; exact for rigidly attached
-    vertices), which is all the collision sign test needs.
+    The same kinematics as ``HandModel.forward`` (MANO: ``pose[:, 0]`` about the rest root
+    joint, the same skinning weights and pose blend shapes, translation last), evaluated only
+    for the ``ids`` vertices and with the forward kinematics batched per tree depth (3 steps
+    for MANO instead of 15). Their normals are the rest-pose mesh normals rotated by the
+    blended skinning rotation (the usual LBS normal approximation; exact for rigidly attached
+    vertices), which is all the collision sign test needs. The tests compare both against
+    ``HandModel.forward``.
     """
 
     def __init__(self, hand, shape: Tensor, ids: Tensor):
@@ -262,22 +286,82 @@ class _SubsetSkin:
             if pd is not None:
                 S = hand.num_vertices
                 self.pd = pd.reshape(pd.shape[0], S, 3)[:, ids].reshape(pd.shape[0], -1)
-        self.parents = hand.parents
+        dev = shape.device
+        self.levels = [(j.to(dev), p.to(dev)) for j, p in _levels(hand.parents)]
+        # bone vectors J_j - J_parent(j) at rest, per level
+        self.bones = [self.j_rest[:, j] - self.j_rest[:, p] for j, p in self.levels]
 
     def __call__(self, translation: Tensor, pose: Tensor):
-        B = pose.shape[0]
+        B, J = pose.shape[:2]
         rot = axis_angle_to_matrix(pose)                                # (B, 16, 3, 3)
         v = self.v
         if self.pd is not None:
             v = v + (pose_features(rot) @ self.pd).view(B, -1, 3)      # pose blend shapes
-        j_posed, A = batch_rigid_transform(rot, self.j_rest, self.parents)  # (B,16,3), (B,16,4,4)
-        T = torch.einsum('sj,bjkl->bskl', self.w, A[:, :, :3])          # (B, M, 3, 4)
-        R = T[..., :3]                                                  # (B, M, 3, 3)
-        verts = (R @ v[..., None])[..., 0] + T[..., 3] + translation[:, None]   # (B, M, 3) m
+        Rw = [None] * J
+        # world rotations and posed joints, one tree level at a time
+        R_all = rot.new_empty(B, J, 3, 3)
+        P_all = rot.new_empty(B, J, 3)
+        R_all[:, 0] = rot[:, 0]
+        P_all[:, 0] = self.j_rest[:, 0]
+        R_all = R_all.clone()
+        P_all = P_all.clone()
+        for (js, ps), bone in zip(self.levels, self.bones):
+            Rp = R_all[:, ps]                                           # (B, n, 3, 3)
+            R_all = R_all.index_copy(1, js, Rp @ rot[:, js])
+            P_all = P_all.index_copy(1, js, P_all[:, ps] + (Rp @ bone[..., None])[..., 0])
+        del Rw
+        # skinning transforms x -> R_j (x - J_j) + P_j, blended per vertex
+        t = P_all - (R_all @ self.j_rest[..., None])[..., 0]            # (B, 16, 3)
+        A = torch.cat([R_all.reshape(B, J, 9), t], dim=-1)              # (B, 16, 12)
+        T = (self.w @ A)                                                # (B, M, 12)
+        R = T[..., :9].reshape(B, -1, 3, 3)                             # (B, M, 3, 3)
+        verts = (R @ v[..., None])[..., 0] + T[..., 9:] + translation[:, None]  # (B, M, 3) m
         nrm = (R @ self.n[..., None])[..., 0]                           # (B, M, 3)
         nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        root = j_posed[:, 0] + translation                              # (B, 3) wrist
+        root = P_all[:, 0] + translation                                # (B, 3) wrist
         return verts, nrm, root
+
+
+class _NearestNeighbours:
+    """Nearest-neighbour indices for the loop. CPU: scipy k-d trees (a static one on the
+    object; one tree over all candidates' hand vertices, each candidate shifted by its own
+    100 m offset so that no query can reach another candidate, i.e. one call for the batch);
+    CUDA: brute force (``geometry.nearest_neighbor``)."""
+
+    _OFFSET_M = 100.0
+
+    def __init__(self, points: Tensor):
+        self.points = points                                            # (P, 3)
+        self.cpu = points.device.type == 'cpu'
+        if self.cpu:
+            from scipy.spatial import cKDTree
+            self._kdtree = cKDTree
+            self.tree = cKDTree(points.detach().double().numpy())
+
+    def to_object(self, query: Tensor) -> Tensor:
+        """query (B, Q, 3) -> (B, Q) indices of the nearest object point."""
+        B, Q = query.shape[:2]
+        if not self.cpu:
+            return geometry.nearest_neighbor(query.detach(),
+                                             self.points.unsqueeze(0).expand(B, -1, -1))[0]
+        q = query.detach().double().numpy().reshape(-1, 3)
+        _, idx = self.tree.query(q, k=1)
+        return torch.from_numpy(idx.reshape(B, Q).astype(np.int64)).to(query.device)
+
+    def to_hand(self, verts: Tensor) -> Tensor:
+        """verts (B, M, 3) -> (B, P) index of each object point's nearest hand vertex."""
+        B, M = verts.shape[:2]
+        P = self.points.shape[0]
+        if not self.cpu:
+            return geometry.nearest_neighbor(self.points.unsqueeze(0).expand(B, -1, -1),
+                                             verts.detach())[0]
+        off = np.zeros((B, 1, 3))
+        off[:, 0, 0] = np.arange(B) * self._OFFSET_M
+        v = verts.detach().double().numpy() + off                       # (B, M, 3)
+        o = self.points.detach().double().numpy()[None] + off           # (B, P, 3)
+        _, idx = self._kdtree(v.reshape(-1, 3)).query(o.reshape(-1, 3), k=1)
+        idx = idx.reshape(B, P) - (np.arange(B) * M)[:, None]
+        return torch.from_numpy(idx.astype(np.int64)).to(verts.device)
 
 
 class _Energy:
@@ -294,24 +378,41 @@ class _Energy:
         self.cfg = config
         self.k = target_profile.shape[1]
         self.skin = _SubsetSkin(hand, shape, query_ids)           # profile ids first
+        self.nn = _NearestNeighbours(points)
         w = torch.exp(-config.delta * target_profile ** 2)        # (B, k)
+        self._idx_h = self._idx_o = None
         self.w = w
         self.w_norm = w.sum(1) + 1e-9                             # (B,)
 
-    def __call__(self, translation, pose) -> dict:
+    def __call__(self, translation, pose, refresh: bool = True) -> dict:
+        """Per-candidate terms (B,) each. ``refresh``: recompute the nearest-neighbour
+        correspondences (else the previous ones are reused; distances are always recomputed
+        from the current hand)."""
         cfg = self.cfg
         verts, vnorm, root = self.skin(translation, pose)         # (B, k+M, 3) x2, (B, 3)
-        # hand -> object signed distances; the first k are the Distance Profile D_opt
-        sd, _ = geometry.signed_distance(verts, self.points, self.normals)  # (B, k+M)
-        d_opt = sd[:, :self.k]                                     # (B, k) metres
+        B = verts.shape[0]
+        pts_b = self.points.unsqueeze(0).expand(B, -1, -1)        # (B, P', 3) view
+        if refresh or self._idx_h is None:
+            self._idx_h = self.nn.to_object(verts)                 # (B, k+M)
+            self._idx_o = self.nn.to_hand(verts)                   # (B, P')
+        # hand -> object signed distances <n_obj, h - o> (geometry.signed_distance's formula);
+        # the first k are the Distance Profile D_opt
+        p_nn = self.points[self._idx_h]                            # (B, k+M, 3)
+        n_nn = self.normals[self._idx_h]                           # (B, k+M, 3)
+        sd = ((verts - p_nn) * n_nn).sum(-1)                       # (B, k+M) metres
+        d_opt = sd[:, :self.k]                                     # (B, k)
         l_ge = (self.w * (d_opt - self.target) ** 2).sum(1) / self.w_norm   # (B,)
-        r_opt = geometry.root_distance(root, self.points)         # (B,) metres
+        # root distance: wrist to its nearest object point (always refreshed, 1 query)
+        idx_r = self.nn.to_object(root[:, None])                   # (B, 1)
+        diff = root - self.points[idx_r[:, 0]]                     # (B, 3)
+        r_opt = torch.sqrt((diff ** 2).sum(-1) + 1e-12)            # (B,) metres, safe at 0
         l_root = (r_opt - self.target_root) ** 2
         l_reg = ((pose[:, 1:] - self.pose_hat[:, 1:]) ** 2).sum((1, 2))     # (B,) rad^2
-        # object -> hand: each object point against its nearest hand vertex, hand normals
-        B = verts.shape[0]
-        obj = self.points.unsqueeze(0).expand(B, -1, -1)          # (B, P', 3)
-        so, _ = geometry.signed_distance(obj, verts, vnorm)        # (B, P') metres
+        # object -> hand: each object point against its nearest hand vertex, HAND normals
+        bidx = torch.arange(B, device=verts.device)[:, None]
+        h_nn = verts[bidx, self._idx_o]                            # (B, P', 3)
+        hn_nn = vnorm[bidx, self._idx_o]                           # (B, P', 3)
+        so = ((pts_b - h_nn) * hn_nn).sum(-1)                      # (B, P') metres
         tau = cfg.tau_col
         l_col = ((-sd - tau).clamp_min(0.0) ** 2).sum(1) + ((-so - tau).clamp_min(0.0) ** 2).sum(1)
         l_limit = self.hand.joint_limit_violation(pose)           # (B,) rad^2
@@ -417,7 +518,7 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     n_iter = cfg.iterations
     it = 0
     for it in range(n_iter + 1):
-        terms = energy(t_var, p_var)
+        terms = energy(t_var, p_var, refresh=(it % cfg.nn_refresh == 0))
         total = terms['total']                                    # (B,)
         if initial_losses is None:
             initial_losses = {n: terms[n].detach().clone() for n in LOSS_NAMES}
@@ -467,9 +568,11 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     with torch.no_grad():
         final = energy(best_t, best_p)
         losses = {n: final[n].detach() for n in LOSS_NAMES}
+        full_nn = _NearestNeighbours(points)                             # full cloud
         verts = hand(best_t, best_p, shape).vertices                     # (B, S, 3) full mesh
-        max_pen = penetration_depth(verts, points, normals)
-        initial_pen = penetration_depth(hand(translation, pose, shape).vertices, points, normals)
+        max_pen = penetration_depth(verts, points, normals, full_nn)
+        initial_pen = penetration_depth(hand(translation, pose, shape).vertices, points,
+                                        normals, full_nn)
         failed = (max_pen > cfg.tau_col + cfg.fail_margin_m) | ~torch.isfinite(losses['total'])
     return RefinementResult(
         translation=best_t, pose=best_p, losses=losses, iterations=it, converged=converged,

@@ -75,7 +75,9 @@ class TrainConfig:
     log_every: int = 50
     val_every: int = 0                 # 0: every checkpoint_every
     device: str = 'auto'               # auto (CUDA when present, else CPU) | cpu | cuda
-    num_threads: int = 0               # torch CPU threads per process (0: leave torch's default)
+    num_threads: int = 0               # torch CPU threads per process (0: auto, see train())
+    time_budget_s: float = 0.0         # > 0: stop after this much training wall time; the cosine lr
+                                       # schedule then follows max(step / steps, time / budget)
     hand_model: str = 'builtin'        # load_hand_model source (rest vertices from shape)
 
     def __post_init__(self):
@@ -89,6 +91,8 @@ class TrainConfig:
             _pos_int(n, 0)
         if not self.lr > 0:
             raise ValueError(f'TrainConfig.lr={self.lr}: expected > 0')
+        if not self.time_budget_s >= 0:
+            raise ValueError(f'TrainConfig.time_budget_s={self.time_budget_s}: expected >= 0 seconds')
         for n in ('min_lr_ratio', 'ema_decay'):
             if not 0.0 <= getattr(self, n) <= 1.0:
                 raise ValueError(f'TrainConfig.{n}={getattr(self, n)}: expected in [0, 1]')
@@ -492,10 +496,11 @@ class TrainResult:
     num_parameters: int = 0
 
 
-def _lr_at(step: int, cfg: TrainConfig) -> float:
+def _lr_at(step: int, cfg: TrainConfig, time_fraction: float = 0.0) -> float:
     if cfg.warmup_steps and step < cfg.warmup_steps:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     p = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    p = max(p, time_fraction)
     p = min(max(p, 0.0), 1.0)
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * p)))
 
@@ -555,8 +560,12 @@ def train(config: TrainConfig, corpus_dir, out_dir: str | os.PathLike, resume: b
             torch.cuda.set_device(device)
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
-    elif world > 1 and device.type == 'cpu':
-        torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
+    elif device.type == 'cpu':
+        # auto: the cores per process, but one thread on a busy machine (OpenMP threads that
+        # spin-wait on a contended 2-core CPU are several times slower than one thread)
+        cores = max(1, (os.cpu_count() or 1) // world)
+        busy = hasattr(os, 'getloadavg') and os.getloadavg()[0] > (os.cpu_count() or 1)
+        torch.set_num_threads(1 if busy else cores)
     try:
         return _train(config, corpus_dir, Path(out_dir), resume, progress, rank, world, device)
     finally:
@@ -600,12 +609,14 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
     ema = copy.deepcopy(model).eval().requires_grad_(False)
     opt = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr, betas=(0.9, 0.99))
     start_step = 0
+    prior_elapsed = 0.0
     if state is not None:
         model.load_state_dict(state['model'])
         ema.load_state_dict(state['ema'])
         opt.load_state_dict(state['optimizer'])
         start_step = int(state['step'])
         torch.set_rng_state(state['torch_rng_state'])
+        prior_elapsed = float(state.get('elapsed_s', 0.0))
     ddp = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -636,6 +647,16 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
     t_window = t0
     step = start_step
     summary_base = {'hand_model_id': arrays.hand_model_id}
+    budget = float(config.time_budget_s)
+
+    def elapsed() -> float:
+        """Training wall time over all sessions of this run; rank 0's value on every rank."""
+        e = prior_elapsed + time.perf_counter() - t0
+        if world > 1 and budget > 0:
+            v = torch.tensor([e], dtype=torch.float64, device=device)
+            dist.broadcast(v, src=0)
+            e = float(v)
+        return e
 
     def save(step_done: int, final: bool):
         nonlocal val
@@ -648,17 +669,25 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
         summary = dict(summary_base, steps=step_done, train_loss=last_train_loss, world_size=world,
                        batch_size=config.batch_size, device=str(device), num_parameters=n_params,
                        num_train_samples=len(train_idx), num_val_samples=len(val_idx),
-                       wall_s=round(time.perf_counter() - t0, 1), **val,
-                       train_config=config.to_dict())
+                       wall_s=round(prior_elapsed + time.perf_counter() - t0, 1), **val,
+                       stopped_by_time_budget=stopped_by_time, train_config=config.to_dict())
         _atomic_torch_save({'step': step_done, 'model': model.state_dict(), 'ema': ema.state_dict(),
                             'optimizer': opt.state_dict(), 'model_config': model_cfg.to_dict(),
                             'train_config': config.to_dict(), 'target_mean': norm.target_mean.cpu(),
                             'target_std': norm.target_std.cpu(), 'cond_stats': norm.cond,
-                            'torch_rng_state': torch.get_rng_state()}, out_dir / STATE_FILE)
+                            'torch_rng_state': torch.get_rng_state(),
+                            'elapsed_s': prior_elapsed + time.perf_counter() - t0}, out_dir / STATE_FILE)
         save_checkpoint(out_dir / ('final' if final else 'last'), ema, training_summary=summary, **ckpt_args)
 
-    for step in range(start_step, config.steps):
-        lr = _lr_at(step, config)
+    stopped_by_time = False
+    steps_done = start_step
+    time_fraction = 0.0
+    if budget > 0 and start_step < config.steps and prior_elapsed >= budget:
+        stopped_by_time = True
+    for step in range(start_step, config.steps if not stopped_by_time else start_step):
+        if budget > 0:
+            time_fraction = min(1.0, elapsed() / budget)
+        lr = _lr_at(step, config, time_fraction)
         for group in opt.param_groups:
             group['lr'] = lr
         g = _step_generator(config.seed, rank, step, device)
@@ -686,8 +715,11 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
         for k, v in {'loss': loss, **parts}.items():
             window[k] = window.get(k, 0.0) + float(v.detach())
         window_n += 1
-        done = step + 1
-        if done % config.log_every == 0 or done == config.steps:
+        done = steps_done = step + 1
+        if budget > 0 and done < config.steps and elapsed() >= budget:
+            stopped_by_time = True
+        last = done == config.steps or stopped_by_time
+        if done % config.log_every == 0 or last:
             vals = torch.tensor([window[k] / window_n for k in sorted(window)], dtype=torch.float64)
             if world > 1:
                 vals = vals.to(device)
@@ -702,14 +734,18 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
                 if bar is not None:
                     bar.set_postfix(loss=f'{rec["loss"]:.4f}', lr=f'{lr:.2e}')
             window, window_n, t_window = {}, 0, now
-        if is_main and (done % val_every == 0 or done == config.steps) and len(val_idx):
+        if is_main and (done % val_every == 0 or last) and len(val_idx):
             val = validation_loss(ema, schedule, arrays, val_idx, norm, config, device)
             _log(log, {'step': done, **val})
-        if done % config.checkpoint_every == 0 and done != config.steps:
+        if done % config.checkpoint_every == 0 and not last:
             save(done, final=False)
         if bar is not None:
             bar.update(1)
-    steps_done = max(config.steps, start_step)
+        if stopped_by_time:
+            if is_main:
+                _log(log, {'event': 'time_budget', 'step': done, 'elapsed_s': elapsed() if world == 1 else None,
+                           'time_budget_s': budget})
+            break
     save(steps_done, final=False)
     save(steps_done, final=True)
     wall = time.perf_counter() - t0
