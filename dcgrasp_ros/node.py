@@ -10,7 +10,8 @@ Topics (all relative, so namespaces and remapping work):
   ``grasp/marker`` (Marker TRIANGLE_LIST of the best hand), ``grasp/markers`` (MarkerArray of all
   samples, DELETEALL first) and ``grasp/wrist_pose`` (PoseStamped), all in the cloud's frame
   with the cloud's stamp. Order per answered request: joint_states, wrist_pose, result, then
-  the two mesh topics (transient-local, like joint_states and wrist_pose).
+  the two mesh topics (built on their own thread; transient-local, like joint_states and
+  wrist_pose).
 
 The executor thread only converts clouds and validates requests; grasps are computed on one
 worker thread fed by a bounded queue (``queue_length``). A request that finds the queue full
@@ -122,8 +123,12 @@ class GraspNode(Node):
         self.create_subscription(PointCloud2, 'object_cloud', self._on_cloud, cloud_qos)
         self.create_subscription(String, 'grasp_request', self._on_request, reliable)
 
+        self._mesh_queue: queue.Queue = queue.Queue(maxsize=1)
         self._worker = threading.Thread(target=self._work, name='dcgrasp-worker', daemon=True)
+        self._mesh_thread = threading.Thread(target=self._publish_meshes, name='dcgrasp-meshes',
+                                             daemon=True)
         self._worker.start()
+        self._mesh_thread.start()
         self.get_logger().info(
             f'ready: listening on {self.resolve_topic_name("object_cloud")} '
             f'({settings.qos_reliability}) and {self.resolve_topic_name("grasp_request")}')
@@ -250,6 +255,39 @@ class GraspNode(Node):
             finally:
                 self._queue.task_done()
 
+    def _queue_meshes(self, item) -> None:
+        """Hand the meshes to the mesh thread; an older pending one is dropped (latest wins)."""
+        try:
+            self._mesh_queue.put_nowait(item)
+        except queue.Full:
+            try:
+                self._mesh_queue.get_nowait()
+                self._mesh_queue.task_done()
+            except queue.Empty:
+                pass
+            self._mesh_queue.put_nowait(item)
+
+    def _publish_meshes(self) -> None:
+        """Mesh thread: the Marker / MarkerArray (about 9k triangle corners per grasp) are built
+        and published here, so that they delay neither the result nor the next request."""
+        while not self._stop.is_set():
+            try:
+                item = self._mesh_queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                if item is _STOP:
+                    break
+                result, frame, stamp = item
+                marker, markers = conv.result_to_markers(result, frame, stamp, self.hand)
+                self.marker_pub.publish(marker)
+                self.markers_pub.publish(markers)
+            except Exception:
+                if rclpy.ok(context=self.context):
+                    self.get_logger().error('mesh markers failed:\n' + traceback.format_exc())
+            finally:
+                self._mesh_queue.task_done()
+
     def _process(self, job: Job) -> None:
         started = time.monotonic()
         settings = self.settings
@@ -289,18 +327,14 @@ class GraspNode(Node):
                            'cloud_prep_s': prepared - started,
                            'node_total_s': done - job.received})
         self._publish_result(out)
-        # The meshes (about 9k triangle corners per grasp) follow the result, so that building
-        # them does not delay the answer.
-        marker, markers = conv.result_to_markers(result, frame, stamp, self.hand)
-        self.marker_pub.publish(marker)
-        self.markers_pub.publish(markers)
+        self._queue_meshes((result, frame, stamp))
         self.get_logger().info(
             f'request {job.request_id!r}: {len(out["grasps"])} grasps, best #{out["best_index"]}, '
             f'{done - job.received:.2f} s')
 
     def idle(self) -> bool:
         """No request waiting or being computed (everything answered and published)."""
-        return self._queue.unfinished_tasks == 0
+        return self._queue.unfinished_tasks == 0 and self._mesh_queue.unfinished_tasks == 0
 
     # ------------------------------------------------------------------ shutdown
 
@@ -323,6 +357,7 @@ class GraspNode(Node):
         except queue.Full:
             pass
         self._worker.join(timeout=2.0)
+        self._mesh_thread.join(timeout=2.0)
         super().destroy_node()
 
 

@@ -8,7 +8,7 @@ Recipe
    of anatomical primitives: a tapered rounded-box palm, a knuckle bar through the MCP joints,
    thenar and hypothenar pads, a wrist stub closed by a rounded cap, and per digit three
    tapered, slightly flattened capsules (phalanges) with palmar pulp pads.
-2. Marching cubes on a 1.5 mm grid, then shortest-edge collapse (link condition, no flips)
+2. Marching cubes on a 2.5 mm grid (it fuses the narrow gaps at the finger bases into webs), then shortest-edge collapse (link condition, no flips)
    down to the target vertex count, tangential relaxation and projection back onto the
    surface. The result is one closed 2-manifold (Euler characteristic 2).
 3. Skinning weights: per vertex a soft-min over the distances to the primitives of its own
@@ -594,7 +594,7 @@ def joint_regressor(V, W, joints, tips, F):
 
 
 # ----------------------------------------------------------------------------------------
-def build(target_vertices=1500, grid=0.0015, verbose=True):
+def build(target_vertices=1500, grid=0.0025, verbose=True):
     import trimesh
     t0 = time.time()
     joints, tips, prims = design(np.zeros(10))
@@ -622,6 +622,7 @@ def build(target_vertices=1500, grid=0.0015, verbose=True):
                            f'euler={mesh.euler_number}')
     PW = primitive_weights(prims, V, F)                           # (S, P)
     W = PW @ joint_mix(prims)                                     # (S, 16)
+    W[W < 0.005] = 0.0                                            # rigid palm, sparse weights
     W /= W.sum(1, keepdims=True)
     shapedirs = np.zeros((len(V), 3, 10))
     for i in range(10):
@@ -660,7 +661,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--out', default=str(ROOT / 'dcgrasp_ros/core/assets/open_hand_v1.npz'))
     ap.add_argument('--vertices', type=int, default=1500)
-    ap.add_argument('--grid', type=float, default=0.0015)
+    ap.add_argument('--grid', type=float, default=0.0025)
     args = ap.parse_args(argv)
     arrays = build(args.vertices, args.grid)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -75,11 +75,15 @@ def _tiny_config() -> bm.BenchmarkConfig:
 @pytest.fixture(scope='module')
 def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('bench')
+    ours = base = None
     if _model_api_available():
         ours = str(_tiny_checkpoint(tmp / 'tiny', predict_profile=True))
         base = str(_tiny_checkpoint(tmp / 'tiny_base', predict_profile=False))
-    else:   # the model API has not landed: the refinement-only path
-        ours = base = None
+        from dcgrasp_ros.core.pipeline import GraspPipeline, PipelineConfig
+        try:
+            GraspPipeline(PipelineConfig(checkpoint=ours, max_points=256))
+        except NotImplementedError:   # the pipeline cannot sample yet: the refinement-only path
+            ours = base = None
     runner = bm.BenchmarkRunner(_tiny_config(), checkpoint=ours, baseline_checkpoint=base,
                                 out_dir=tmp / 'out', progress=False, log=lambda *_: None,
                                 command_line='pytest tests/test_benchmark.py')

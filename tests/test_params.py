@@ -106,9 +106,16 @@ def test_yaml_defaults_match_the_declared_defaults_and_types():
         spec = specs[name]
         if spec.type == ParameterType.PARAMETER_DOUBLE:
             assert isinstance(value, float), f'{name}: write {value} as a float literal'
-        if name != 'max_cloud_age_s':
-            assert value == spec.default or (spec.sequence and list(value) == list(spec.default)), name
+        assert value == spec.default or (spec.sequence and list(value) == list(spec.default)), \
+            f'{name}: yaml {value!r} != default {spec.default!r}; regenerate with ' \
+            '`python -m dcgrasp_ros.params > config/dcgrasp.yaml`'
     P.build_settings(values)
+    assert set(values) == set(specs), set(specs) - set(values)
+
+
+def test_defaults_yaml_is_what_the_generator_writes():
+    text = P.defaults_yaml()
+    assert yaml.safe_load(text) == yaml.safe_load((REPO / 'config' / 'dcgrasp.yaml').read_text())
 
 
 @pytest.fixture(scope='module')

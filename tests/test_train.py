@@ -22,13 +22,13 @@ def _log(out):
 
 def test_tiny_model_overfits_a_handful_of_samples(tmp_path):
     corpus = synthetic_corpus(8, num_objects=4, seed=0)
-    cfg = preset_config('tiny', steps=250, batch_size=8, lr=3e-3, warmup_steps=20, weight_decay=0.0,
+    cfg = preset_config('tiny', steps=200, batch_size=8, lr=3e-3, warmup_steps=20, weight_decay=0.0,
                         p_drop_shape=0.0, p_drop_pose=0.0, val_fraction=0.0, log_every=25,
                         checkpoint_every=10_000)
     res = train(cfg, corpus, tmp_path / 'run', resume=False, progress=False)
     losses = [r['loss'] for r in _log(tmp_path / 'run') if 'loss' in r]
     assert losses[0] > 10 * losses[-1], losses
-    assert res.steps == 250 and (tmp_path / 'run' / 'final' / 'model.safetensors').is_file()
+    assert res.steps == 200 and (tmp_path / 'run' / 'final' / 'model.safetensors').is_file()
 
 
 def test_training_is_deterministic_from_the_seed(tmp_path):
@@ -70,6 +70,17 @@ def test_exact_resume_after_interruption(tmp_path):
     a = load_checkpoint(tmp_path / 'full' / 'final').model.state_dict()
     b = load_checkpoint(tmp_path / 'cut' / 'final').model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_time_budget_stops_early_and_saves(tmp_path):
+    corpus = synthetic_corpus(16, num_objects=4, seed=0)
+    cfg = preset_config('tiny', steps=100_000, batch_size=8, log_every=1000, checkpoint_every=100_000,
+                        val_fraction=0.25, time_budget_s=0.5)
+    res = train(cfg, corpus, tmp_path / 'run', resume=False, progress=False)
+    assert 0 < res.steps < 100_000
+    ck = load_checkpoint(tmp_path / 'run' / 'final')
+    assert ck.training_summary['stopped_by_time_budget'] and ck.training_summary['steps'] == res.steps
+    assert any(r.get('event') == 'time_budget' for r in _log(tmp_path / 'run'))
 
 
 def test_validation_split_holds_out_whole_objects():

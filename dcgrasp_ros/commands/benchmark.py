@@ -42,6 +42,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument('--paper-tables', default=None, help="the paper's tables as JSON (default: search)")
     p.add_argument('--report-only', default=None, metavar='JSON',
                    help='do not run anything: regenerate the report from this benchmark.json')
+    p.add_argument('--estimate-only', action='store_true',
+                   help='time a few warm requests and print the estimated run time and sample sizing, then stop')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     return p
 
@@ -54,6 +56,11 @@ def _device(name: str) -> str:
         if not torch.cuda.is_available():
             raise ValueError(f'--device {name}: CUDA is not available on this machine; use --device cpu')
     return name
+
+
+def _argv_after(name: str):
+    argv = sys.argv[1:]
+    return argv[argv.index(name) + 1:] if name in argv else argv
 
 
 def run(args) -> int:
@@ -98,10 +105,23 @@ def run(args) -> int:
         runner = bm.BenchmarkRunner(
             cfg, checkpoint=args.checkpoint, baseline_checkpoint=args.baseline_checkpoint, device=device,
             out_dir=args.out, progress=not args.no_progress,
-            command_line='dcgrasp ' + ' '.join(shlex.quote(a) for a in sys.argv[1:])
-            if sys.argv and sys.argv[0].endswith('dcgrasp') else 'dcgrasp benchmark'
-            + (' --quick' if args.quick else ''),
+            command_line='dcgrasp benchmark ' + ' '.join(shlex.quote(a) for a in _argv_after('benchmark')),
             samples_explicit=args.samples is not None)
+        if args.estimate_only:
+            if cfg.time_budget_s is None:
+                cfg = replace(cfg, time_budget_s=float('inf'))
+                runner.config = cfg
+            sizing = runner.estimate(skip_speed=args.skip_speed)
+            print(f'[benchmark] preset {cfg.preset}: per request '
+                  + ', '.join(f'{k} {v:.3f} s' for k, v in sizing['per_request_s'].items())
+                  + f'; {sizing["planned_requests"]} requests')
+            print(f'[benchmark] estimate at full size ({sizing["requested_samples_per_cell"]} samples per cell): '
+                  f'{sizing["estimate_full_size_s"] / 60:.1f} min (quality {sizing["estimate_quality_s"] / 60:.1f}'
+                  f' min at the sizing below, speed {sizing["estimate_speed_s"] / 60:.1f} min)')
+            print(f'[benchmark] sizing for the budget: {sizing["samples_per_cell"]} samples per cell, '
+                  f'{sizing["study_samples"]} per study cell, estimate {sizing["estimate_total_s"] / 60:.1f} min'
+                  + (' (reduced)' if sizing['reduced'] else ''))
+            return 0
         runner.run(skip_quality=args.skip_quality, skip_speed=args.skip_speed)
     except ValueError as e:
         print(f'dcgrasp benchmark: {e}', file=sys.stderr)

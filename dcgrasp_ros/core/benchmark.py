@@ -1003,6 +1003,14 @@ class BenchmarkRunner:
                     f'size {sizing["estimate_full_size_s"] / 60:.0f} min, reduced {sizing["estimate_total_s"] / 60:.0f} min')
         return spc, sts, sizing
 
+    def estimate(self, skip_speed: bool = False) -> dict:
+        """Calibrate (two warm requests per model) and return the sizing: estimated minutes at
+        full size, and the samples that fit the time budget. Runs nothing else."""
+        _, _, sizing = self.size_plan(self.baseline_checkpoint is not None, self.checkpoint is not None,
+                                      skip_speed)
+        sizing['notes'] = list(self.notes)
+        return sizing
+
     def estimate_speed_s(self, per_request_s: float) -> float:
         sp = self.config.speed
         n = sum(sp.repeats * max(1.0, x / self.config.samples_per_request) for x in sp.num_samples) + 1

@@ -491,11 +491,15 @@ def speed_markdown(result: dict) -> str:
                 row += f' {mem.get("cuda_max_allocated_mib", "n/a")} |'
             L.append(row)
 
-    _tab('Latency vs number of samples (2,048-point cloud, default settings)', 'num_samples',
+    _tab(f'Latency vs number of samples ({(result.get("config") or {}).get("num_points", 2048):,}-point cloud, '
+         'default settings)', 'num_samples',
          sp.get('num_samples'), 'samples N')
-    _tab('Latency vs cloud size (8 samples; cloud given with normals, downsampled by the pipeline)',
-         'points', sp.get('cloud_size'), 'points')
-    _tab('Latency vs DDIM steps (8 samples, 2,048 points)', 'ddim_steps', sp.get('ddim_steps'), 'DDIM steps')
+    n_ref = ((result.get('config') or {}).get('speed') or {}).get('reference_samples', 8)
+    pts = (result.get('config') or {}).get('num_points', 2048)
+    _tab(f'Latency vs cloud size ({n_ref} samples; cloud given with normals, downsampled by the pipeline '
+         'to its max_points)', 'points', sp.get('cloud_size'), 'points')
+    _tab(f'Latency vs DDIM steps ({n_ref} samples, {pts:,} points)', 'ddim_steps', sp.get('ddim_steps'),
+         'DDIM steps')
     if sp.get('ddim_skipped'):
         L.append('')
         L.append(f'DDIM steps: not measured ({sp["ddim_skipped"]}).')

@@ -112,7 +112,7 @@ def _named(mcp, pip, dip, thumb, spread=0.0) -> np.ndarray:
 NAMED_POSES: dict[str, np.ndarray] = {
     'flat': np.zeros((NUM_JOINTS, 3)),
     'relaxed': _named(0.30, 0.45, 0.25, [[0.15, 0.25, 0.0], [0.2, 0, 0], [0.25, 0, 0]]),
-    'fist': _named(1.45, 1.65, 1.00, [[0.55, 0.30, 0.35], [0.70, 0, 0], [0.90, 0, 0]]),
+    'fist': _named(1.30, 1.50, 0.85, [[0.55, 0.30, 0.35], [0.70, 0, 0], [0.90, 0, 0]]),
     'pinch': _named(0.25, 0.40, 0.20, [[0.55, 0.55, 0.45], [0.35, 0, 0], [0.35, 0, 0]]),
 }
 NAMED_POSES['pinch'][1:4, 0] = [0.75, 0.85, 0.45]
@@ -246,14 +246,13 @@ def derive_vertex_ids(v: np.ndarray, f: np.ndarray, joints: np.ndarray, weights:
     start = int(np.argmin(np.linalg.norm(v[cand] - centre, axis=1)))
     prof = cand[_farthest_point_sampling(v[cand], k, start)]
     prof = np.sort(prof)
-    # Direction vertices on the dorsal palm, rigid with the wrist.
-    rigid = weights[:, 0] >= weights[:, 0].max() - 1e-6 - 0.02
+    # Direction vertices on the dorsal palm, rigid with the wrist: the cost adds 5 mm of
+    # distance per 1 % of skinning weight that is not on the wrist joint.
     dorsal = -n_palm
     def _pick(target: np.ndarray) -> int:
-        cand_r = np.nonzero(rigid & (normals @ dorsal > 0.5))[0]
-        if cand_r.size == 0:
-            cand_r = np.arange(len(v))
-        return int(cand_r[np.argmin(np.linalg.norm(v[cand_r] - target, axis=1))])
+        cost = np.linalg.norm(v - target, axis=1) + 0.5 * (1.0 - weights[:, 0])
+        cost = np.where(normals @ dorsal > 0.5, cost, np.inf)
+        return int(np.argmin(cost))
     top = (v - joints[0]) @ dorsal
     a = _pick(joints[4] - 0.15 * (joints[4] - joints[0]) + dorsal * top.max())
     b = _pick(joints[0] + 0.15 * (joints[4] - joints[0]) + dorsal * top.max())
@@ -262,35 +261,47 @@ def derive_vertex_ids(v: np.ndarray, f: np.ndarray, joints: np.ndarray, weights:
 
 
 def close_boundary_holes(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Close every boundary loop of a triangle mesh by a fan from one loop vertex.
+    """Close every boundary loop of a triangle mesh by a fan of triangles.
 
-    No vertex is added (vertex ids stay valid). The new faces follow the orientation of the
-    faces next to the loop. Returns the new faces (F', 3).
+    No vertex is added (vertex ids stay valid); the fan apex is a loop vertex none of whose
+    chords is already an edge. The new faces follow the orientation of the faces next to the
+    loop. Returns the faces (F', 3).
     """
     f = np.asarray(f, dtype=np.int64)
-    half = {}
+    half = set()
     for tri in f:
         for i in range(3):
-            half[(int(tri[i]), int(tri[(i + 1) % 3]))] = True
-    # Boundary half-edges: (a, b) present without (b, a). The hole runs b -> a.
+            half.add((int(tri[i]), int(tri[(i + 1) % 3])))
+    edges = {frozenset(e) for e in half}
     nxt = {}
     for (a, b) in half:
-        if (b, a) not in half:
+        if (b, a) not in half:                              # boundary: the hole runs b -> a
+            if b in nxt:
+                raise ValueError('mesh boundary is not a set of simple loops (a vertex is '
+                                 'on the boundary twice); cannot close it')
             nxt[b] = a
     new = []
     seen = set()
-    for s in list(nxt):
+    for s in sorted(nxt):
         if s in seen:
             continue
         loop = [s]
         seen.add(s)
         cur = nxt[s]
-        while cur != s and cur not in seen:
+        while cur != s:
             loop.append(cur)
             seen.add(cur)
             cur = nxt[cur]
-        for i in range(1, len(loop) - 1):
-            new.append([loop[0], loop[i], loop[i + 1]])
+        n = len(loop)
+        for shift in range(n):
+            ring = loop[shift:] + loop[:shift]
+            if all(frozenset((ring[0], ring[i])) not in edges for i in range(2, n - 1)):
+                break
+        else:
+            raise ValueError(f'cannot close a boundary loop of {n} vertices without '
+                             'duplicating an edge')
+        for i in range(1, n - 1):
+            new.append([ring[0], ring[i], ring[i + 1]])
     if not new:
         return f
     return np.concatenate([f, np.asarray(new, dtype=np.int64)], axis=0)

@@ -94,9 +94,9 @@ class RefinementConfig:
     ``tol`` (relative) + ``abs_tol`` for ``patience`` consecutive steps."""
     abs_tol: float = 1e-9
     """Absolute part of the early-stopping threshold (m^2)."""
-    patience: int = 12
+    patience: int = 20
     """Steps without sufficient improvement before a candidate is frozen."""
-    min_iterations: int = 20
+    min_iterations: int = 30
     """No candidate stops before this many steps."""
     max_object_points: int = 512
     """Object points used inside the loop (random subset of the cloud when larger)."""
@@ -105,6 +105,11 @@ class RefinementConfig:
     nn_refresh: int = 1
     """Nearest-neighbour correspondences are recomputed every ``nn_refresh`` steps (1: every
     step); the signed distances themselves are recomputed from the posed hand every step."""
+    depenetrate: bool = True
+    """Before the loop, candidates whose vertices are deeper than tau_col inside the object are
+    translated rigidly out along the depth-weighted mean object normal at those vertices (the
+    smallest of 2, 4, ..., 128 mm that clears them), so a candidate that starts deep inside does
+    not have to escape by contorting its fingers."""
     max_grad_norm: float = 1.0
     """Per-candidate gradient-norm clip (after the non-finite entries are zeroed)."""
     fail_margin_m: float = 1e-3
@@ -423,6 +428,35 @@ class _Energy:
         return terms
 
 
+def _depenetrate(energy: '_Energy', translation: Tensor, pose: Tensor, tau: float) -> Tensor:
+    """Rigid push-out of deeply penetrating candidates (see ``RefinementConfig.depenetrate``).
+    translation (B, 3), pose (B, 16, 3) -> new translation (B, 3)."""
+    with torch.no_grad():
+        verts, _, _ = energy.skin(translation, pose)                   # (B, Q, 3)
+        B, Q = verts.shape[:2]
+        pts, nrm = energy.points, energy.normals
+        idx = energy.nn.to_object(verts)                               # (B, Q)
+        sd = ((verts - pts[idx]) * nrm[idx]).sum(-1)                   # (B, Q) metres
+        depth = (-sd - tau).clamp_min(0.0)
+        need = depth.amax(1) > 0                                       # (B,)
+        if not bool(need.any()):
+            return translation
+        u = (depth[..., None] * nrm[idx]).sum(1)                        # (B, 3)
+        fallback = verts.mean(1) - pts.mean(0)                          # away from the centre
+        u = torch.where(u.norm(dim=1, keepdim=True) > 1e-12, u, fallback)
+        u = u / u.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        shifts = 0.002 * 2.0 ** torch.arange(7, dtype=verts.dtype, device=verts.device)  # (7,)
+        moved = verts[:, None] + shifts[None, :, None, None] * u[:, None, None]  # (B, 7, Q, 3)
+        moved = moved.reshape(B * 7, Q, 3)
+        idx2 = energy.nn.to_object(moved)                              # (B*7, Q)
+        sd2 = ((moved - pts[idx2]) * nrm[idx2]).sum(-1).reshape(B, 7, Q)
+        clear = (-sd2 - tau).clamp_min(0.0).amax(2) <= 0               # (B, 7)
+        first = torch.where(clear.any(1), clear.float().argmax(1),
+                            torch.full((B,), 6, dtype=torch.long, device=verts.device))
+        shift = torch.where(need, shifts[first], torch.zeros_like(shifts[first]))  # (B,)
+        return translation + shift[:, None] * u
+
+
 # --------------------------------------------------------------------------------------------
 
 
@@ -500,14 +534,17 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     energy = _Energy(hand, shape, target_profile, target_root, pose_hat, pts_sub, nrm_sub, cfg,
                      query_ids)
 
-    t_var = translation.detach().clone().requires_grad_(True)   # (B, 3) metres
+    t_start = translation.detach()
+    if cfg.depenetrate:
+        t_start = _depenetrate(energy, t_start, pose.detach(), cfg.tau_col)
+    t_var = t_start.clone().requires_grad_(True)                # (B, 3) metres
     p_var = pose.detach().clone().requires_grad_(True)          # (B, 16, 3) rad
     opt = torch.optim.Adam([{'params': [t_var], 'lr': cfg.translation_lr},
                             {'params': [p_var], 'lr': cfg.lr}])
     base_lrs = [cfg.translation_lr, cfg.lr]
 
     best_loss = torch.full((B,), math.inf, dtype=dtype, device=device)
-    best_t = translation.detach().clone()
+    best_t = t_start.clone()
     best_p = pose.detach().clone()
     stall = torch.zeros(B, dtype=torch.long, device=device)
     active = torch.ones(B, dtype=torch.bool, device=device)

@@ -161,10 +161,10 @@ def render_grid(path: str | Path, scenes: Sequence[Sequence[Mesh]],
     rows = int(np.ceil(n / cols))
     plt, fig, axes = _figure(rows, cols, size)
     center = radius = None
-    if same_scale:
-        stack = np.concatenate([_np(m[0]).reshape(-1, 3) for s in scenes for m in s])
-        center = 0.5 * (stack.min(0) + stack.max(0))
-        radius = 0.5 * float(np.linalg.norm(stack.max(0) - stack.min(0)))
+    if same_scale:          # one scale for all cells: the largest scene fills its cell
+        ext = [np.ptp(np.concatenate([_np(m[0]).reshape(-1, 3) for m in s]), axis=0)
+               for s in scenes]
+        radius = 0.55 * float(max(e.max() for e in ext))
     for i in range(rows * cols):
         ax = axes[i // cols, i % cols]
         if i >= n:

@@ -71,8 +71,8 @@ class FilterThresholds:
 
 @dataclass(frozen=True)
 class SynthesisConfig:
-    batch_size: int = 48
-    iterations: int = 200
+    batch_size: int = 64
+    iterations: int = 120
     lr_translation: float = 2.5e-3           # Adam step sizes: m, rad, rad
     lr_rotation: float = 1.5e-2
     lr_joints: float = 4e-2
@@ -83,8 +83,8 @@ class SynthesisConfig:
     beta_uniform_prob: float = 0.2           # else N(0, I)
     beta_uniform_range: float = 3.0
     pen_tolerance_m: float = 0.0005
-    num_collision_vertices: int = 300        # besides the profile vertices
-    num_object_points: int = 384             # for the object-in-hand term
+    num_collision_vertices: int = 120        # besides the profile vertices
+    num_object_points: int = 96              # for the object-in-hand term
     w_contact: float = 60.0
     w_close: float = 5.0
     w_pen: float = 600.0

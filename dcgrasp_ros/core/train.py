@@ -128,15 +128,22 @@ class TrainConfig:
 # Model sizes per preset; `tiny` is for tests. Measured on the 2-core CPU (see MODEL_CARD.md).
 MODEL_PRESETS: dict[str, dict[str, Any]] = {
     'tiny': dict(width=32, depth=1, heads=2, bps_hidden=32, shape_hidden=32, num_rest_vertices=16),
-    'small': dict(width=96, depth=3, heads=4, bps_hidden=192, shape_hidden=128, num_rest_vertices=64),
-    'default': dict(width=128, depth=4, heads=4, bps_hidden=256, shape_hidden=256, num_rest_vertices=128),
-    'large': dict(width=256, depth=8, heads=8, bps_hidden=512, shape_hidden=512, num_rest_vertices=256),
+    'small': dict(width=64, depth=3, heads=4, mlp_ratio=2.0, bps_hidden=128, shape_hidden=128,
+                  num_rest_vertices=64),
+    'default': dict(width=96, depth=3, heads=4, mlp_ratio=2.0, bps_hidden=256, shape_hidden=128,
+                    num_rest_vertices=64),
+    'large': dict(width=256, depth=8, heads=8, mlp_ratio=4.0, bps_hidden=512, shape_hidden=512,
+                  num_rest_vertices=256),
 }
 TRAIN_PRESETS: dict[str, dict[str, Any]] = {
     'tiny': dict(steps=200, batch_size=16, lr=2e-3, warmup_steps=10, checkpoint_every=100, log_every=10,
                  ema_decay=0.9, num_threads=1),
-    'small': dict(steps=4000, batch_size=256, lr=1.5e-3, warmup_steps=200),
-    'default': dict(steps=6000, batch_size=256, lr=1e-3, warmup_steps=200),
+    # small / default: sized for the shared 2-core CPU; the time budget bounds the wall time whatever
+    # the machine's load (the cosine schedule follows the budget when it binds first)
+    'small': dict(steps=8000, batch_size=256, lr=2e-3, warmup_steps=200, ema_decay=0.998,
+                  time_budget_s=1200.0),
+    'default': dict(steps=8000, batch_size=256, lr=1.5e-3, warmup_steps=200, ema_decay=0.998,
+                    time_budget_s=2280.0),
     'large': dict(steps=100_000, batch_size=1024, lr=4e-4, warmup_steps=2000, ema_decay=0.9999,
                   checkpoint_every=2000, log_every=100),
 }
@@ -607,7 +614,8 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
     model.set_condition_stats(**norm.cond)
     model.to(device).train()
     ema = copy.deepcopy(model).eval().requires_grad_(False)
-    opt = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr, betas=(0.9, 0.99))
+    opt = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr, betas=(0.9, 0.99),
+                            foreach=True)
     start_step = 0
     prior_elapsed = 0.0
     if state is not None:
@@ -617,6 +625,9 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
         start_step = int(state['step'])
         torch.set_rng_state(state['torch_rng_state'])
         prior_elapsed = float(state.get('elapsed_s', 0.0))
+    params = list(model.parameters())
+    ema_params = list(ema.parameters())
+    buffers, ema_buffers = list(model.buffers()), list(ema.buffers())
     ddp = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -704,13 +715,12 @@ def _train(config, corpus_dir, out_dir: Path, resume, progress, rank, world, dev
             raise FloatingPointError(f'training loss is {float(loss)} at step {step}; lower TrainConfig.lr')
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip) if config.grad_clip else None
+        gnorm = torch.nn.utils.clip_grad_norm_(params, config.grad_clip, foreach=True) if config.grad_clip else None
         opt.step()
         with torch.no_grad():
             decay = min(config.ema_decay, (1 + step) / (10 + step))
-            for pe, pm in zip(ema.parameters(), model.parameters()):
-                pe.lerp_(pm, 1.0 - decay)
-            for be, bm in zip(ema.buffers(), model.buffers()):
+            torch._foreach_lerp_(ema_params, params, 1.0 - decay)
+            for be, bm in zip(ema_buffers, buffers):
                 be.copy_(bm)
         for k, v in {'loss': loss, **parts}.items():
             window[k] = window.get(k, 0.0) + float(v.detach())

@@ -1,0 +1,293 @@
+"""Grasp energy-based refinement (paper Sec. 3.3) on analytic objects with exact normals.
+
+The known-good grasp: ``place_hand`` puts an open hand next to a sphere, then a light contact
+optimisation (refinement against the placed profile pulled 1 cm towards the surface) closes it
+onto the sphere. Perturbed copies of that grasp are refined against its own profile.
+"""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dcgrasp_ros.core import geometry
+from dcgrasp_ros.core.hand_model import load_hand_model
+from dcgrasp_ros.core.placement import palm_normal, place_hand
+from dcgrasp_ros.core.refinement import (LOSS_NAMES, RefinementConfig, _Energy, _SubsetSkin,
+                                         collision_vertex_ids, penetration_depth, refine)
+
+RADIUS = 0.04
+FAR = 1.0   # a target profile this far gives w_i = exp(-5000) = 0: L_ge switched off
+
+
+def sphere_cloud(n=1024, radius=RADIUS, seed=0):
+    """Fibonacci sphere: exact outward normals."""
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = math.pi * (1 + 5 ** 0.5) * i
+    nrm = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], 1)
+    return (torch.tensor(radius * nrm, dtype=torch.float32),
+            torch.tensor(nrm, dtype=torch.float32))
+
+
+@pytest.fixture(scope='module', autouse=True)
+def one_thread():
+    """One intra-op thread while this module runs (the CPU is shared; restored after)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope='module')
+def hand():
+    return load_hand_model()
+
+
+@pytest.fixture(scope='module')
+def sphere():
+    return sphere_cloud()
+
+
+@pytest.fixture(scope='module')
+def good(hand, sphere):
+    """A contact grasp on the sphere: (translation, pose, shape, profile, root distance)."""
+    pts, nrm = sphere
+    B = 4
+    d = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 1.0, 1.0]])
+    d = d / d.norm(dim=1, keepdim=True)
+    beta = torch.zeros(B, 10)
+    r = torch.full((B,), 0.075)
+    t0, p0 = place_hand(hand, d, r, beta, pts, nrm)
+    with torch.no_grad():
+        prof0 = geometry.distance_profile(hand(t0, p0, beta).vertices, hand.profile_vertex_ids,
+                                          pts, nrm)
+    target = (prof0 - 0.01).clamp_min(0.0)
+    res = refine(hand, t0, p0, beta, target, r, pts, nrm)
+    with torch.no_grad():
+        out = hand(res.translation, res.pose, beta)
+        prof = geometry.distance_profile(out.vertices, hand.profile_vertex_ids, pts, nrm)
+        rd = geometry.root_distance(out.joints[:, 0], pts)
+    assert not bool(res.failed.any())
+    return res.translation, res.pose, beta, prof, rd
+
+
+def weighted_error(hand, t, p, beta, target, pts, nrm, delta=5000.0):
+    with torch.no_grad():
+        prof = geometry.distance_profile(hand(t, p, beta).vertices, hand.profile_vertex_ids,
+                                         pts, nrm)
+    w = torch.exp(-delta * target ** 2)
+    return ((w * (prof - target) ** 2).sum(1) / (w.sum(1) + 1e-9)).sqrt()     # (B,) metres
+
+
+def min_distance(hand, t, p, beta, pts):
+    with torch.no_grad():
+        v = hand(t, p, beta).vertices                                          # (B, S, 3)
+        return torch.cdist(v, pts[None].expand(v.shape[0], -1, -1)).amin((1, 2))
+
+
+def test_known_good_grasp_is_in_contact(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    assert bool((min_distance(hand, t, p, beta, pts) < 0.004).all())
+    assert bool((penetration_depth(hand(t, p, beta).vertices, pts, nrm) < 0.004).all())
+
+
+def test_skin_subset_matches_hand_forward(hand):
+    g = torch.Generator().manual_seed(0)
+    B = 3
+    pose = hand.sample_pose(B, g)
+    pose[:, 0] = torch.randn(B, 3, generator=g)
+    t = 0.1 * torch.randn(B, 3, generator=g)
+    beta = torch.randn(B, 10, generator=g)
+    ids = torch.cat([hand.profile_vertex_ids, collision_vertex_ids(hand, 256)])
+    verts, nrm, root = _SubsetSkin(hand, beta, ids)(t, pose)
+    out = hand(t, pose, beta)
+    assert torch.allclose(verts, out.vertices[:, ids], atol=1e-5)
+    assert torch.allclose(root, out.joints[:, 0], atol=1e-6)
+    cos = (nrm * out.normals[:, ids]).sum(-1)
+    assert float(cos.median()) > 0.99 and float((cos > 0.7).float().mean()) > 0.9
+
+
+def perturbed(good, g):
+    """Noise on translation (5 mm) and local joints (0.1 rad); candidate 0 starts 15 mm deep
+    inside the sphere (moved along the palm normal)."""
+    t, p, beta, prof, rd = good
+    t2 = t + 0.005 * torch.randn(t.shape, generator=g)
+    p2 = p.clone()
+    p2[:, 1:] += 0.1 * torch.randn(p2[:, 1:].shape, generator=g)
+    return t2, p2
+
+
+def test_recovers_perturbed_and_penetrating_grasps(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    g = torch.Generator().manual_seed(1)
+    t2, p2 = perturbed(good, g)
+    with torch.no_grad():
+        n_palm = palm_normal(hand(t2, p2, beta).joints)
+    t2[0] += 0.025 * n_palm[0]                     # palm normal points out of the palm: inwards
+    cfg = RefinementConfig()
+    pen0 = penetration_depth(hand(t2, p2, beta).vertices, pts, nrm)
+    assert float(pen0[0]) > 0.01                   # really starts deep inside
+    err0 = weighted_error(hand, t2, p2, beta, prof, pts, nrm)
+    res = refine(hand, t2, p2, beta, prof, rd, pts, nrm, cfg)
+    err1 = weighted_error(hand, res.translation, res.pose, beta, prof, pts, nrm)
+    pen1 = penetration_depth(hand(res.translation, res.pose, beta).vertices, pts, nrm)
+    assert torch.allclose(pen1, res.max_penetration_m, atol=1e-6)
+    ok = ~res.failed
+    assert bool(ok.all()), (pen1, res.failed)
+    assert bool((pen1 <= cfg.tau_col + cfg.fail_margin_m).all())
+    assert bool((err1 < err0).all()), (err0, err1)
+    assert bool((min_distance(hand, res.translation, res.pose, beta, pts) < 0.005).all())
+    for name in LOSS_NAMES:
+        assert bool(torch.isfinite(res.losses[name]).all())
+    assert bool((res.losses['total'] <= res.initial_losses['total'] + 1e-12).all())
+
+
+def only(term, **kw):
+    weights = dict(w_root=0.0, w_reg=0.0, w_col=0.0, w_limit=0.0)
+    if term != 'ge':
+        weights['w_' + term] = kw.pop('weight', 1.0)
+    return RefinementConfig(iterations=kw.pop('iterations', 60), **weights, **kw)
+
+
+def test_only_root_moves_r_to_target(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    target_r = rd + torch.tensor([0.02, -0.01, 0.015, 0.01])
+    res = refine(hand, t, p, beta, torch.full_like(prof, FAR), target_r, pts, nrm, only('root'))
+    with torch.no_grad():
+        r1 = geometry.root_distance(hand(res.translation, res.pose, beta).joints[:, 0], pts)
+    assert bool(((r1 - target_r).abs() < 0.002).all()), (r1, target_r)
+
+
+def test_only_ge_lowers_weighted_profile_error(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    t2, p2 = perturbed(good, torch.Generator().manual_seed(2))
+    err0 = weighted_error(hand, t2, p2, beta, prof, pts, nrm)
+    res = refine(hand, t2, p2, beta, prof, rd, pts, nrm, only('ge'))
+    err1 = weighted_error(hand, res.translation, res.pose, beta, prof, pts, nrm)
+    assert bool((err1 < 0.7 * err0).all()), (err0, err1)
+
+
+def test_only_col_removes_penetration(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    with torch.no_grad():
+        n_palm = palm_normal(hand(t, p, beta).joints)
+    t2 = t + 0.012 * n_palm
+    pen0 = penetration_depth(hand(t2, p, beta).vertices, pts, nrm)
+    cfg = only('col')
+    res = refine(hand, t2, p, beta, torch.full_like(prof, FAR), rd, pts, nrm, cfg)
+    assert bool((pen0 > 0.008).all())
+    assert bool((res.max_penetration_m <= cfg.tau_col + cfg.fail_margin_m).all()), \
+        res.max_penetration_m
+    assert not bool(res.failed.any())
+
+
+def test_only_limit_restores_joint_limits(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    anat = hand.to_anatomical(p)
+    anat[:, 1:4, 0] = hand.joint_limits[1:4, 0, 1] + 0.3     # index beyond its flexion limits
+    p_bad = hand.from_anatomical(anat)
+    v0 = hand.joint_limit_violation(p_bad)
+    res = refine(hand, t, p_bad, beta, torch.full_like(prof, FAR), rd, pts, nrm, only('limit'))
+    v1 = hand.joint_limit_violation(res.pose)
+    assert bool((v0 > 0.1).all()) and bool((v1 < 0.05 * v0).all()), (v0, v1)
+
+
+def test_reg_keeps_local_joints_near_the_candidate(hand, sphere, good):
+    """L_reg pulls the local joints towards theta_hat: with the same L_ge pull, the local
+    drift is smaller with w_reg; the global orientation is not regularised."""
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    target = (prof - 0.01).clamp_min(0.0)
+    free = refine(hand, t, p, beta, target, rd, pts, nrm, only('ge', iterations=40, tol=0.0))
+    held = refine(hand, t, p, beta, target, rd, pts, nrm,
+                  only('reg', weight=0.05, iterations=40, tol=0.0))
+    drift_free = ((free.pose[:, 1:] - p[:, 1:]) ** 2).sum((1, 2))
+    drift_held = ((held.pose[:, 1:] - p[:, 1:]) ** 2).sum((1, 2))
+    assert bool((drift_held < 0.5 * drift_free).all()), (drift_free, drift_held)
+    # the gradient of L_reg alone: 2 (theta - theta_hat) on joints 1..15, 0 on the root
+    cfg = only('reg')
+    energy = _Energy(hand, beta, torch.full_like(prof, FAR), rd, p, pts, nrm, cfg,
+                     torch.cat([hand.profile_vertex_ids, collision_vertex_ids(hand, 64)]))
+    q = (p + 0.05).requires_grad_(True)
+    energy(t, q)['reg'].sum().backward()
+    assert torch.allclose(q.grad[:, 1:], 2 * (q - p).detach()[:, 1:], atol=1e-5)
+    assert float(q.grad[:, 0].abs().max()) == 0.0
+
+
+@pytest.mark.parametrize('kind', ['plane', 'duplicates'])
+def test_gradients_finite_on_degenerate_objects(hand, good, kind):
+    t, p, beta, prof, rd = good
+    if kind == 'plane':
+        g = torch.linspace(-0.1, 0.1, 24)
+        xx, yy = torch.meshgrid(g, g, indexing='ij')
+        pts = torch.stack([xx.reshape(-1), yy.reshape(-1), torch.zeros(xx.numel())], 1)
+        nrm = torch.tensor([[0.0, 0.0, 1.0]]).expand_as(pts).contiguous()
+    else:
+        base_p, base_n = sphere_cloud(64)
+        pts = torch.cat([base_p, base_p, base_p[:1].expand(32, 3)])   # duplicates
+        nrm = torch.cat([base_n, base_n, base_n[:1].expand(32, 3)])
+    # candidate 0 with its wrist exactly on an object point (r = 0: the sqrt's kink)
+    with torch.no_grad():
+        wrist = hand(t, p, beta).joints[:, 0]
+    t2 = t.clone()
+    t2[0] += pts[0] - wrist[0]
+    cfg = RefinementConfig(iterations=5, min_iterations=0)
+    energy = _Energy(hand, beta, prof, rd, p, pts, nrm, cfg,
+                     torch.cat([hand.profile_vertex_ids, collision_vertex_ids(hand, 64)]))
+    tv, pv = t2.clone().requires_grad_(True), p.clone().requires_grad_(True)
+    energy(tv, pv)['total'].sum().backward()
+    grads = torch.cat([tv.grad.flatten(), pv.grad.flatten()])
+    # the loop sanitises gradients anyway; the energy itself must already be finite here
+    assert bool(torch.isfinite(grads).all())
+    res = refine(hand, t2, p, beta, prof, rd, pts, nrm, cfg)
+    for x in (res.translation, res.pose, res.max_penetration_m, *res.losses.values()):
+        assert bool(torch.isfinite(x).all())
+
+
+def test_deterministic_for_a_seed(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    t2, p2 = perturbed(good, torch.Generator().manual_seed(3))
+    cfg = RefinementConfig(iterations=15, max_object_points=256)
+    a = refine(hand, t2, p2, beta, prof, rd, pts, nrm, cfg, torch.Generator().manual_seed(7))
+    b = refine(hand, t2, p2, beta, prof, rd, pts, nrm, cfg, torch.Generator().manual_seed(7))
+    assert torch.equal(a.translation, b.translation) and torch.equal(a.pose, b.pose)
+    assert torch.equal(a.converged, b.converged)
+
+
+def test_early_stopping_reports_convergence(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    res = refine(hand, t, p, beta, prof, rd, pts, nrm, RefinementConfig(iterations=200))
+    assert bool(res.converged.all()) and res.iterations < 200
+    assert bool((res.steps <= res.iterations).all())
+
+
+def test_input_validation(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    bad_t = t.clone()
+    bad_t[0, 0] = float('nan')
+    with pytest.raises(ValueError, match='translation'):
+        refine(hand, bad_t, p, beta, prof, rd, pts, nrm)
+    with pytest.raises(ValueError, match='pose'):
+        refine(hand, t, p[:2], beta, prof, rd, pts, nrm)
+    with pytest.raises(ValueError, match='target_profile'):
+        refine(hand, t, p, beta, prof[:, :10], rd, pts, nrm)
+    with pytest.raises(ValueError, match='target_root_distance'):
+        refine(hand, t, p, beta, prof, rd[:2], pts, nrm)
+    with pytest.raises(ValueError, match='points'):
+        refine(hand, t, p, beta, prof, rd, torch.zeros(0, 3), torch.zeros(0, 3))
+    with pytest.raises(ValueError, match='normals'):
+        refine(hand, t, p, beta, prof, rd, pts, nrm[:5])
+    with pytest.raises(ValueError, match='iterations'):
+        RefinementConfig(iterations=-1)
+    with pytest.raises(ValueError, match='tau_col'):
+        RefinementConfig(tau_col=-0.001)
