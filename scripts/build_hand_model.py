@@ -8,9 +8,9 @@ Recipe
    of anatomical primitives: a tapered rounded-box palm, a knuckle bar through the MCP joints,
    thenar and hypothenar pads, a wrist stub closed by a rounded cap, and per digit three
    tapered, slightly flattened capsules (phalanges) with palmar pulp pads.
-2. Marching cubes on a 2.5 mm grid (it fuses the narrow gaps at the finger bases into webs), then shortest-edge collapse (link condition, no flips)
-   down to the target vertex count, tangential relaxation and projection back onto the
-   surface. The result is one closed 2-manifold (Euler characteristic 2).
+2. Marching cubes on a 2.5 mm grid (it fuses the narrow gaps at the finger bases into
+   webs), then shortest-edge collapse (link condition, no flips) down to the target count,
+   tangential relaxation and projection back onto the surface. The result is one closed 2-manifold (Euler characteristic 2).
 3. Skinning weights: per vertex a soft-min over the distances to the primitives of its own
    digit (plus the palm), mapped to joints and smoothed over the mesh graph.
 4. Shape space: every vertex is written in coordinates attached to each primitive (position

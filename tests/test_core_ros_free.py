@@ -27,7 +27,7 @@ def test_core_imports_with_ros_blocked():
         'import importlib\n'
         f'for m in {modules!r}:\n'
         '    importlib.import_module(m)\n'
-        "bad = [m for m in sys.modules if m.startswith('rclpy') or m.endswith('_msgs')"
+        "bad = [m for m in sys.modules if (m.startswith('rclpy') or m.endswith('_msgs'))"
         ' and sys.modules[m] is not None]\n'
         "print('LOADED_ROS', bad)\n"
         'sys.exit(1 if bad else 0)\n'

@@ -48,8 +48,6 @@ def test_general_scales_follow_eq5(model_and_inputs):
 
 def test_three_branches_in_one_forward(model_and_inputs):
     m, x = model_and_inputs
-    calls = []
-    h = m.register_forward_pre_hook(lambda mod, args: calls.append(args[0].shape[0]))
     orig = m.forward_tokens
     seen = []
 
@@ -63,7 +61,6 @@ def test_three_branches_in_one_forward(model_and_inputs):
             multi_condition_x0(m, x['x_t'], x['t'], cond3, guidance_shape=1.5, guidance_pose=2.0)
     finally:
         del m.forward_tokens
-        h.remove()
     assert seen == [9]                                   # one forward of the tripled batch (3 x 3)
 
 

@@ -117,7 +117,7 @@ import json, os, sys
 from dcgrasp_ros.core.train import preset_config, synthetic_corpus, train
 out = sys.argv[1]
 cfg = preset_config('tiny', steps=4, batch_size=8, log_every=2, checkpoint_every=2, val_fraction=0.25,
-                    device='cpu', num_threads=1)
+                    device='cpu', num_threads=1, time_budget_s=600.0)  # exercises the budget broadcast
 res = train(cfg, synthetic_corpus(32, num_objects=8, seed=0), out, resume=False, progress=False)
 rank = int(os.environ['RANK'])
 with open(os.path.join(out, f'rank{rank}.json'), 'w') as f:
@@ -226,3 +226,21 @@ def test_cli_train_parser():
                               '--baseline', '--seed', '3', '--device', 'cpu'])
     assert args.steps == 7 and args.baseline and args.config == 'small' and args.seed == 3
     assert cmd.run(args) == 2                      # no such corpus: a clear message, exit code 2
+
+
+def test_cli_train_end_to_end(tmp_path, monkeypatch, capsys):
+    """`dcgrasp train` through the CLI entry point, the corpus loader replaced by a synthetic one."""
+    import types
+    from dcgrasp_ros import cli
+    fake = types.ModuleType('dcgrasp_ros.core.corpus')
+    fake.load_corpus = lambda d: synthetic_corpus(16, num_objects=4, seed=0)
+    monkeypatch.setitem(sys.modules, 'dcgrasp_ros.core.corpus', fake)
+    (tmp_path / 'corpus').mkdir()
+    argv = ['train', '--data', str(tmp_path / 'corpus'), '--out', str(tmp_path / 'run'), '--config', 'tiny',
+            '--steps', '3', '--seed', '1', '--device', 'cpu', '--no-progress']
+    assert cli.main(argv) == 0
+    assert 'trained 3 steps' in capsys.readouterr().out
+    assert cli.main(argv) == 2                                   # refuses to overwrite without --resume
+    assert cli.main(argv[:8] + ['5'] + argv[9:] + ['--resume', '--baseline']) == 2   # other model config
+    assert cli.main(argv[:8] + ['5'] + argv[9:] + ['--resume']) == 0
+    assert load_checkpoint(tmp_path / 'run' / 'final').training_summary['steps'] == 5

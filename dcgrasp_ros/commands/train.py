@@ -1,7 +1,7 @@
 """`dcgrasp train`: train the diffusion model (or the paper's Baseline) on a corpus.
 
     dcgrasp train --data data/corpus --out runs/NAME [--config small|default|large] [--steps N]
-                  [--resume] [--seed K] [--device cpu|cuda] [--baseline]
+                  [--resume] [--seed K] [--device cpu|cuda] [--baseline] [--time-budget SECONDS]
 
 Several processes: `torchrun --nproc_per_node=P -m dcgrasp_ros.cli train ...` (DDP).
 """
@@ -24,11 +24,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--steps', type=int, default=None, help='training steps (default: the preset\'s)')
     p.add_argument('--batch-size', type=int, default=None, help='global batch size (default: the preset\'s)')
     p.add_argument('--lr', type=float, default=None, help='peak learning rate (default: the preset\'s)')
+    p.add_argument('--time-budget', type=float, default=None, metavar='SECONDS',
+                   help="stop after this much training wall time, 0 = no limit (default: the preset's; "
+                        'default preset 2280 s)')
     p.add_argument('--resume', action='store_true', help='continue the run in --out')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--device', choices=('auto', 'cpu', 'cuda'), default='auto',
                    help='auto: CUDA when present, else CPU')
-    p.add_argument('--threads', type=int, default=0, help='torch CPU threads per process (0: default)')
+    p.add_argument('--threads', type=int, default=0,
+                   help='torch CPU threads per process (0: auto; 1 when the machine is busy)')
     p.add_argument('--hand-model', default='builtin', help='"builtin" or a MANO_RIGHT.pkl/.npz path')
     p.add_argument('--baseline', action='store_true',
                    help="train the paper's Baseline: translation + rotations, no Distance Profile")
@@ -53,6 +57,8 @@ def run(args) -> int:
     for name in ('steps', 'batch_size', 'lr'):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
+    if args.time_budget is not None:
+        overrides['time_budget_s'] = float(args.time_budget)
     try:
         config = preset_config(args.config, baseline=args.baseline, **overrides)
         result = train(config, args.data, out, resume=args.resume, progress=not args.no_progress)

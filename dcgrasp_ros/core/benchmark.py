@@ -287,7 +287,7 @@ def quick_config() -> BenchmarkConfig:
         samples_per_cell=4, samples_per_request=4, root_distances_m=(0.05, 0.08, 0.11),
         study_objects=('mug', 'apple'), study_samples=4,
         ablation=default_ablation(quick=True), ablation_objects=('mug',), ablation_samples=4,
-        expensive_per_request=1, refinement_iterations=None, time_budget_s=None,
+        expensive_per_request=1, refinement_iterations=40, time_budget_s=None,
         speed=SpeedConfig(num_samples=(1, 8), cloud_sizes=(1_000, 10_000), ddim_steps=(10, 25),
                           repeats=1, repeats_large=1))
 

@@ -113,7 +113,9 @@ NAMED_POSES: dict[str, np.ndarray] = {
     'flat': np.zeros((NUM_JOINTS, 3)),
     'relaxed': _named(0.30, 0.45, 0.25, [[0.15, 0.25, 0.0], [0.2, 0, 0], [0.25, 0, 0]]),
     'fist': _named(1.30, 1.50, 0.85, [[0.55, 0.30, 0.35], [0.70, 0, 0], [0.90, 0, 0]]),
-    'pinch': _named(0.25, 0.40, 0.20, [[0.55, 0.55, 0.45], [0.35, 0, 0], [0.35, 0, 0]]),
+    # thumb tip meets the index tip (solved once by gradient descent within the limits)
+    'pinch': _named(0.25, 0.40, 0.20, [[0.47, 0.31, 0.12], [-0.13, 0.02, -0.26],
+                                       [-0.19, 0.08, -0.02]]),
 }
 NAMED_POSES['pinch'][1:4, 0] = [0.75, 0.85, 0.45]
 NAMED_POSES['pinch'][4:7, 0] = [0.45, 0.55, 0.30]

@@ -170,7 +170,7 @@ class PipelineConfig:
     """DDIM sampling steps."""
     eta: float = 0.0
     """DDIM eta (0 = deterministic)."""
-    guidance_shape: float = 1.5
+    guidance_shape: float = 1.0
     """Classifier-free guidance scale lambda_shape (paper Eq. 8)."""
     guidance_pose: float = 2.0
     """Classifier-free guidance scale lambda_pose (paper Eq. 8)."""
@@ -300,23 +300,24 @@ class GraspPipeline:
         self.sampler = None
         if self.checkpoint_path is not None:
             from .sampler import DiffusionSampler
+            from .bps import BasisPointSet
             self.sampler = DiffusionSampler.from_checkpoint(
-                str(self.checkpoint_path), **self._sampler_kwargs())
+                str(self.checkpoint_path), self.device, expected_hand_id=self.hand.hand_id)
+            if self.sampler.profile_size not in (0, self.hand.num_profile_vertices):
+                raise ValueError(f'checkpoint {self.checkpoint_path} predicts a profile of '
+                                 f'{self.sampler.profile_size} values but the hand model has '
+                                 f'{self.hand.num_profile_vertices} profile vertices')
+            basis = self.sampler.bps_basis
+            if basis is not None:
+                self._bps = BasisPointSet.from_state_dict({'basis': basis.detach().cpu()})
+            else:
+                p = self.sampler.bps_params
+                self._bps = BasisPointSet(int(p.get('num_points', 4096)),
+                                          float(p.get('radius', 0.15)), int(p.get('seed', 0)))
         self.generator_name = 'diffusion' if self.sampler is not None else 'placement'
         self._warm_up()
 
     # -- configuration ----------------------------------------------------------------------
-    def _sampler_kwargs(self) -> dict:
-        import inspect
-        from .sampler import DiffusionSampler
-        sig = inspect.signature(DiffusionSampler.from_checkpoint)
-        kw = {}
-        for name, value in (('hand', self.hand), ('hand_model', self.hand),
-                            ('device', self.device)):
-            if name in sig.parameters and not (name == 'hand_model' and 'hand' in kw):
-                kw[name] = value
-        return kw
-
     def update_config(self, config: PipelineConfig) -> None:
         """Apply a new config whose checkpoint, hand model and device are unchanged."""
         if not isinstance(config, PipelineConfig):
@@ -465,14 +466,57 @@ class GraspPipeline:
         return result
 
     def _sample(self, P_t, N_t, d_t, r_t, beta_t, gen):
-        """Diffusion candidates in the centred frame -> (translation, pose, target profile)."""
-        raise NotImplementedError  # filled in against the sampler's API
+        """Diffusion candidates in the centred frame -> (translation, pose, target profile).
+
+        BPS of the centred cloud with the checkpoint's basis; conditions: rest-pose vertices
+        of the requested shape, direction and root distance; 3-branch guidance and DDIM with
+        the config's settings; Distance-Profile guidance (when enabled) with the energy
+        ``guidance.profile_consistency_energy`` between the predicted profile and the one the
+        predicted pose has on the object, plus its penetration. A Baseline checkpoint (no
+        profile) gets the placement path's target: its candidate's own profile pulled to
+        contact."""
+        from .guidance import profile_consistency_energy
+        from .rotation import rot6d_to_axis_angle
+        cfg, hand, s = self.config, self.hand, self.sampler
+        bps = self._bps.encode(P_t.detach().float().cpu()).to(s.device)       # (1, 4096)
+        with torch.no_grad():
+            rest = hand.rest_vertices(beta_t)                                  # (N, S, 3)
+        dp_pts = P_t[::max(1, P_t.shape[0] // 512)]
+        dp_nrm = N_t[::max(1, N_t.shape[0] // 512)]
+
+        def dp_fn(profile, translation, rot6d):
+            pose = rot6d_to_axis_angle(rot6d.to(hand.dtype))
+            verts = hand(translation.to(hand.dtype), pose, beta_t).vertices    # (N, S, 3)
+            measured, _ = geometry.signed_distance(verts[:, hand.profile_vertex_ids],
+                                                   dp_pts, dp_nrm)             # (N, k)
+            pen = (-measured).clamp_min(0.0).sum(1)
+            if profile is None:
+                return 10.0 * pen
+            return profile_consistency_energy(profile, measured, penetration=pen)
+
+        out = s.sample(bps, rest, d_t, r_t, ddim_steps=cfg.ddim_steps, eta=cfg.eta,
+                       guidance_shape=cfg.guidance_shape, guidance_pose=cfg.guidance_pose,
+                       generator=gen, dp_guidance_fn=dp_fn if cfg.dp_guidance else None)
+        trans = out['translation'].to(hand.dtype)
+        pose = out['pose'].to(hand.dtype)
+        if out['distance_profile'] is not None:
+            target = out['distance_profile'].to(hand.dtype)
+        else:
+            with torch.no_grad():
+                verts = hand(trans, pose, beta_t).vertices
+                prof = geometry.distance_profile(verts, hand.profile_vertex_ids, P_t, N_t)
+            target = (prof - cfg.placement_contact_offset_m).clamp_min(0.0)
+        return trans, pose, target
 
     def _metrics(self, out, target, d_t, r_t, P_t, N_t) -> dict:
         hand = self.hand
-        sd, _ = geometry.signed_distance(out.vertices, P_t, N_t)         # (N, S) metres
-        _, sq = geometry.nearest_neighbor(out.vertices, P_t.expand(out.vertices.shape[0], -1, -1))
-        dist = sq.sqrt()                                                 # (N, S) unsigned
+        from scipy.spatial import cKDTree
+        V = out.vertices                                                 # (N, S, 3)
+        dist_np, idx_np = cKDTree(P_t.detach().double().cpu().numpy()).query(
+            V.detach().double().cpu().numpy().reshape(-1, 3), k=1)
+        idx = torch.as_tensor(idx_np.reshape(V.shape[:2]), device=V.device)
+        dist = torch.as_tensor(dist_np.reshape(V.shape[:2]), dtype=V.dtype, device=V.device)
+        sd = ((V - P_t[idx]) * N_t[idx]).sum(-1)      # (N, S) geometry.signed_distance's formula
         pen = (-sd).clamp_min(0).amax(1)
         contact = dist <= CONTACT_THRESHOLD_M
         r_ach = geometry.root_distance(out.joints[:, 0], P_t)

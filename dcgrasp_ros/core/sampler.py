@@ -2,7 +2,7 @@
 
     sampler = DiffusionSampler.from_checkpoint('dcgrasp_ros/weights/dcgrasp')
     out = sampler.sample(bps (1|N, 4096), rest_vertices (N, S, 3), direction (N, 3), root_distance (N,),
-                         ddim_steps=50, guidance_shape=1.0, guidance_pose=2.0, generator=g)
+                         ddim_steps=20, guidance_shape=1.0, guidance_pose=2.0, generator=g)
     out['distance_profile'] (N, k) metres | None (Baseline), out['translation'] (N, 3) metres,
     out['rot6d'] (N, 16, 6), out['pose'] (N, 16, 3) axis-angle
 
@@ -10,6 +10,15 @@ Per DDIM step: one forward of the tripled batch gives M0, M1, M2 (paper Eq. 5-8)
 is optionally corrected by Distance-Profile guidance (a caller's differentiable energy of the
 de-normalised prediction) and clipped; the DDIM update then moves x_t to the previous timestep
 of the schedule array. Condition tokens are encoded once per call (they do not depend on t).
+
+A Distance-Profile guidance energy, as the pipeline builds it (hand, geometry and the object
+cloud stay outside the core model):
+
+    def dp_fn(profile, translation, rot6d):            # profile is None for the Baseline
+        hand_out = hand(translation, rot6d_to_axis_angle(rot6d), shape)
+        measured = geometry.distance_profile(hand_out.vertices, hand.profile_vertex_ids, points, normals)
+        sd, _ = geometry.signed_distance(hand_out.vertices, points, normals)
+        return profile_consistency_energy(profile, measured, penetration=(-sd).clamp_min(0).sum(1))
 """
 from __future__ import annotations
 
@@ -29,7 +38,7 @@ from dcgrasp_ros.core.schedule import DDIMScheduler, NoiseSchedule, ScheduleConf
 DPGuidanceFn = Callable[[Tensor | None, Tensor, Tensor], Tensor]
 """(distance_profile (N, k) m | None, translation (N, 3) m, rot6d (N, 16, 6)) -> energy (N,)."""
 
-DEFAULT_DDIM_STEPS = 50
+DEFAULT_DDIM_STEPS = 20
 DEFAULT_GUIDANCE_SHAPE = 1.0
 DEFAULT_GUIDANCE_POSE = 2.0
 DEFAULT_DP_GUIDANCE_SCALE = 0.05
@@ -41,7 +50,7 @@ class DiffusionSampler:
     def __init__(self, model: Denoiser, schedule_config: ScheduleConfig, target_mean: Tensor,
                  target_std: Tensor, *, hand_model_id: str = 'unknown', bps_basis: Tensor | None = None,
                  bps_params: dict | None = None, checkpoint: Checkpoint | None = None):
-        self.model = model.eval()
+        self.model = model          # from_checkpoint gives it in eval mode; sample() never leaves it changed
         self.config = model.config
         self.schedule = NoiseSchedule(schedule_config)
         self.device = next(model.parameters()).device
@@ -162,6 +171,18 @@ class DiffusionSampler:
         off. dp_guidance overrides the other DP settings (its scale wins over dp_guidance_scale).
         clip_x0: clamp of the normalised x0 prediction (in target standard deviations).
         """
+        was_training = self.model.training
+        self.model.eval()           # restored below: dropout off while sampling
+        try:
+            return self._sample(bps, rest_vertices, direction, root_distance, ddim_steps=ddim_steps, eta=eta,
+                                guidance_shape=guidance_shape, guidance_pose=guidance_pose,
+                                generator=generator, dp_guidance_fn=dp_guidance_fn,
+                                dp_guidance_scale=dp_guidance_scale, dp_guidance=dp_guidance, clip_x0=clip_x0)
+        finally:
+            self.model.train(was_training)
+
+    def _sample(self, bps, rest_vertices, direction, root_distance, *, ddim_steps, eta, guidance_shape,
+                guidance_pose, generator, dp_guidance_fn, dp_guidance_scale, dp_guidance, clip_x0) -> dict:
         N, bps, rest, d, r = self._inputs(bps, rest_vertices, direction, root_distance)
         if clip_x0 is not None and not clip_x0 > 0:
             raise ValueError(f'clip_x0={clip_x0}: expected > 0 or None')

@@ -84,7 +84,7 @@ class SynthesisConfig:
     beta_uniform_range: float = 3.0
     pen_tolerance_m: float = 0.0005
     num_collision_vertices: int = 120        # besides the profile vertices
-    num_object_points: int = 96              # for the object-in-hand term
+    num_object_points: int = 64              # nearest ones, for the object-in-hand term
     w_contact: float = 60.0
     w_close: float = 5.0
     w_pen: float = 600.0
@@ -208,6 +208,15 @@ _TYPE_SPECS = {
 }
 
 
+def _capsule_distance(pts: Tensor, starts: Tensor, ends: Tensor) -> Tensor:
+    """Distance of points ``(B, P, 3)`` to segments ``(B, C, 3)``-``(B, C, 3)``: (B, C, P)."""
+    ab = ends - starts                                                   # (B, C, 3)
+    ap = pts[:, None] - starts[:, :, None]                               # (B, C, P, 3)
+    t = ((ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1)[..., None].clamp_min(1e-10)
+         ).clamp(0.0, 1.0)                                               # (B, C, P)
+    return (ap - t[..., None] * ab[:, :, None]).norm(dim=-1)
+
+
 def _pad_distance(sd: Tensor) -> Tensor:
     """Soft minimum (2 mm temperature) of |signed distance| over a group's vertices:
     (B, n) -> (B,)."""
@@ -299,13 +308,19 @@ class GraspSynthesizer:
                 child = ('joint', chain[s_i + 1]) if s_i < 2 else ('vertex', int(tips[fi]))
                 segs.append((j, child))
                 fingers_of.append(fi)
+        self.num_finger_segments = len(segs)
+        for j in (1, 4, 10, 7):                                          # palm: wrist -> MCPs
+            segs.append((0, ('joint', j)))
+            fingers_of.append(5)
         self.segments = segs
         self.segment_finger = torch.as_tensor(fingers_of)
         J = rest.joints[0].numpy()
         radii = []
-        for j, (kind, c) in segs:
+        for si, (j, (kind, c)) in enumerate(segs):
             end = J[c] if kind == 'joint' else v[c]
             members = v[dom == j]
+            if si >= self.num_finger_segments:                           # palm strip
+                members = v[(dom == 0) & (np.abs(v[:, 2] - 0.5 * end[2]) < 0.012)]
             ab = end - J[j]
             t = np.clip((members - J[j]) @ ab / (ab @ ab), 0, 1)
             dist = np.linalg.norm(members - (J[j] + t[:, None] * ab), axis=1)
@@ -375,15 +390,13 @@ class GraspSynthesizer:
         starts = joints[:, [j for j, _ in self.segments]]                # (B, 15, 3)
         ends = torch.stack([joints[:, c] if k == 'joint' else verts[:, self.tip_map[c]]
                             for _, (k, c) in self.segments], 1)          # (B, 15, 3)
-        ab = ends - starts
-        ap = obj_pts[None, None] - starts[:, :, None]                    # (B, 15, P, 3)
-        tt = ((ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1)[..., None].clamp_min(1e-10)
-              ).clamp(0.0, 1.0)                                          # (B, 15, P)
-        dist = (ap - tt[..., None] * ab[:, :, None]).norm(dim=-1)        # (B, 15, P)
+        dist = _capsule_distance(obj_pts, starts, ends)                 # (B, C, P)
         e['obj_in_hand'] = (seg_r[:, :, None] - 0.001 - dist).clamp_min(0.0).sum((1, 2))
-        # finger-finger: 2 spheres per segment (mid and end)
-        centres = torch.cat([starts + 0.5 * ab, ends], 1)                # (B, 30, 3)
-        rad = torch.cat([seg_r, seg_r], 1)                               # (B, 30)
+        # finger-finger: 2 spheres per finger segment (mid and end)
+        nf = self.num_finger_segments
+        ab = (ends - starts)[:, :nf]
+        centres = torch.cat([starts[:, :nf] + 0.5 * ab, ends[:, :nf]], 1)  # (B, 30, 3)
+        rad = torch.cat([seg_r[:, :nf], seg_r[:, :nf]], 1)               # (B, 30)
         cd = torch.cdist(centres, centres)                               # (B, 30, 30)
         overlap = (rad[:, :, None] + rad[:, None] - cd - 0.001).clamp_min(0.0) * self.pair_mask
         e['finger'] = (overlap ** 2).sum((1, 2))
@@ -468,7 +481,7 @@ class GraspSynthesizer:
         self.group_list_padded = [torch.cat([g, g[-1:].expand(n_max - len(g))])
                                   for g in self.group_list]
         self.tip_map = {int(self.ids[i]): int(i) for i in self.tip_local}
-        f = self.segment_finger
+        f = self.segment_finger[:self.num_finger_segments]
         self.pair_mask = (f[:, None] != f[None]).to(self.hand.dtype)
         self.pair_mask = torch.cat([torch.cat([self.pair_mask] * 2, 0)] * 2, 1)  # (30, 30)
         tmask = torch.zeros(len(GRASP_TYPES), len(self.group_names), dtype=self.hand.dtype)
@@ -509,9 +522,7 @@ class GraspSynthesizer:
         skin = _Skin(hand, ctrl['beta'], self.ids)
         size = torch.exp(0.045 * ctrl['beta'][:, :1]) * torch.exp(0.05 * ctrl['beta'][:, 4:5])
         seg_r = self.segment_radius[None] * size                         # (B, 15) metres
-        obj_idx = torch.linspace(0, pts.shape[0] - 1, min(cfg.num_object_points, pts.shape[0])
-                                 ).long()
-        obj_pts = pts[obj_idx]
+        K = min(cfg.num_object_points, pts.shape[0])
         t = t0.clone().requires_grad_(True)
         omega = torch.zeros(B, 3, dtype=dt, requires_grad=True)
         anat = anat.requires_grad_(True)
@@ -523,6 +534,8 @@ class GraspSynthesizer:
             opt, lambda i: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * i / n_it)))
         for it in range(n_it):
             R = R0 @ axis_angle_to_matrix(omega)
+            if it % 10 == 0:            # the object points nearest to the hand's capsules
+                obj_pts = self._near_points(pts, skin, t, R, anat, K)   # (B, K, 3)
             total, _ = self._energy(sdf, obj_pts, skin, seg_r, t, R, anat, ctrl, masks,
                                     it / max(n_it - 1, 1))
             opt.zero_grad(set_to_none=True)
@@ -533,10 +546,25 @@ class GraspSynthesizer:
                 anat.copy_(torch.maximum(torch.minimum(anat, self.lim_hi), self.lim_lo))
         with torch.no_grad():
             R = R0 @ axis_angle_to_matrix(omega)
+            obj_pts = self._near_points(pts, skin, t, R, anat, K)
             _, e = self._energy(sdf, obj_pts, skin, seg_r, t, R, anat, ctrl, masks, 1.0)
             local = torch.einsum('jab,Bjb->Bja', self.frames[1:], anat)
             pose = torch.cat([matrix_to_axis_angle(R)[:, None], local], 1)   # (B, 16, 3)
             return self._filter(sdf, pts, nrm, ctx, ctrl, t.detach(), pose, masks, e)
+
+    @torch.no_grad()
+    def _near_points(self, pts: Tensor, skin: '_Skin', t: Tensor, R: Tensor, anat: Tensor,
+                     K: int) -> Tensor:
+        """The ``K`` object points closest to each hand's phalanx/palm capsules (B, K, 3)."""
+        local = torch.einsum('jab,Bjb->Bja', self.frames[1:], anat)
+        verts, joints = skin(t, R, local)
+        starts = joints[:, [j for j, _ in self.segments]]
+        ends = torch.stack([joints[:, c] if k == 'joint' else verts[:, self.tip_map[c]]
+                            for _, (k, c) in self.segments], 1)
+        B = t.shape[0]
+        d = _capsule_distance(pts[None].expand(B, -1, -1), starts, ends).amin(1)  # (B, P)
+        idx = d.topk(K, dim=1, largest=False).indices                    # (B, K)
+        return pts[idx]
 
     # -----------------------------------------------------------------------------------
     def _filter(self, sdf, pts, nrm, ctx, ctrl, t, pose, masks, e) -> dict:

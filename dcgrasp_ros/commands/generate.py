@@ -1,0 +1,78 @@
+"""`dcgrasp generate`: grasps for an object file (diffusion candidates + refinement).
+
+The object is used in its own file frame, scaled about the file's origin (never re-centred):
+every array in the .npz is in that frame, metres. See ``core.pipeline.to_npz_dict`` for the
+keys.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser('generate', help=__doc__.splitlines()[0],
+                              description=__doc__)
+    p.add_argument('--object', required=True, metavar='FILE',
+                   help='mesh (.obj .ply .stl .glb) or cloud (.ply .npy) in metres')
+    p.add_argument('--scale', type=float, default=1.0, help='scale about the file origin')
+    p.add_argument('--num', type=int, default=8, metavar='N', help='grasps to generate (1..64)')
+    p.add_argument('--direction', type=float, nargs=3, metavar=('X', 'Y', 'Z'),
+                   help='hand direction (normalised); default: sampled uniformly')
+    p.add_argument('--root-distance', type=float, metavar='M',
+                   help='wrist to nearest object point, metres in (0, 0.3]; default U[0.05, 0.11]')
+    p.add_argument('--shape', type=float, nargs=10, metavar='B',
+                   help='10 shape betas, |beta| <= 5; default N(0, I)')
+    p.add_argument('--seed', type=int, default=None, help='random seed (recorded in the output)')
+    p.add_argument('--checkpoint', default=None, metavar='DIR',
+                   help="diffusion checkpoint directory (default: the shipped weights; 'none': "
+                        'placement candidates + refinement only)')
+    p.add_argument('--points', type=int, default=2048, help='object points sampled / kept')
+    p.add_argument('--device', default='cpu', help="'cpu' or 'cuda[:N]'")
+    p.add_argument('--out', default='grasps.npz', metavar='FILE.npz', help='output file')
+    p.add_argument('--render', default=None, metavar='FILE.png', help='also render the best grasp')
+    return p
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from dcgrasp_ros.core.objects import load_object
+    from dcgrasp_ros.core.pipeline import GraspPipeline, GraspRequest, PipelineConfig
+
+    try:
+        cloud = load_object(args.object, scale=args.scale, num_points=args.points)
+        request = GraspRequest(direction=args.direction, root_distance=args.root_distance,
+                               shape=args.shape, num_samples=args.num, seed=args.seed)
+        config = PipelineConfig(checkpoint=args.checkpoint, device=args.device,
+                                max_points=max(32, min(args.points, 100000)))
+        pipeline = GraspPipeline(config)
+        result = pipeline.generate(cloud.points, cloud.normals, request)
+    except ValueError as exc:
+        print(f'dcgrasp generate: error: {exc}', file=sys.stderr)
+        return 2
+    data = GraspPipeline.to_npz_dict(result)
+    np.savez(args.out, **data)
+    best = result.metrics[result.best_index]
+    t = result.timings
+    print(f'{len(result.metrics)} grasps ({result.generator}) -> {args.out}; best #{result.best_index}: '
+          f'penetration {1000 * best["max_penetration_m"]:.1f} mm, '
+          f'r error {1000 * best["root_distance_error_m"]:.1f} mm, '
+          f'angle error {best["angle_error_deg"]:.1f} deg, contact {best["in_contact"]}')
+    print('timings: ' + ', '.join(f'{k} {v:.3f}s' for k, v in t.items()))
+    if result.sampled_controls:
+        print('sampled controls: ' + ', '.join(
+            f'{k}={np.round(v, 4).tolist() if not isinstance(v, int) else v}'
+            for k, v in result.sampled_controls.items()))
+    if args.render:
+        from dcgrasp_ros.core.render import render_scene
+        i = result.best_index
+        meshes = [(result.hand_vertices[i], result.hand_faces)]
+        obj_pts = np.asarray(cloud.points)
+        if cloud.mesh is not None:
+            meshes.append((np.asarray(cloud.mesh.vertices), np.asarray(cloud.mesh.faces),
+                           (0.6, 0.7, 0.9)))
+            obj_pts = None
+        render_scene(args.render, meshes, obj_pts, views=((20.0, -60.0), (20.0, 60.0)))
+        print(f'rendered -> {args.render}')
+    return 0

@@ -1,0 +1,424 @@
+"""The synthetic training corpus: build (procedural objects + grasp synthesis) and load.
+
+On-disk format (``CORPUS_FORMAT_VERSION``), one directory::
+
+    manifest.json        version, seed, preset and its settings, counts, acceptance per
+                         family / grasp type / rejection reason, hand id, k, BPS settings,
+                         build time and throughput; "complete" once every shard is done
+    shard_0000.npz       one shard = ``objects_per_shard`` consecutive objects
+
+Every shard holds per-object arrays (``object_*``, O rows) and per-sample arrays (N rows):
+
+* per object: ``object_global_index (O,)`` int64 (the object's index in the corpus, also the
+  sample's ``object_id``), ``object_name (O,)`` str (``<family>-<hash>``), ``object_family
+  (O,)`` int8 into ``training_objects.FAMILIES``, ``object_extent (O, 3)`` m,
+  ``object_points / object_normals (O, 2048, 3)`` float32 (object-centric: cloud bounding-box
+  centre at the origin), ``object_bps (O, 4096)`` float32, ``object_attempts / object_accepted
+  (O, T)`` int32 per grasp type;
+* per sample: ``object_index (N,)`` (row in this shard's objects), ``object_id (N,)``,
+  ``beta (N, 10)``, ``direction (N, 3)`` and ``root_distance (N,)`` (achieved), ``translation
+  (N, 3)``, ``pose (N, 16, 3)`` axis-angle, ``rot6d (N, 16, 6)``, ``distance_profile (N, k)``,
+  ``grasp_type (N,)`` int8 into ``synthesis.GRASP_TYPES``, ``target_direction (N, 3)``,
+  ``target_root_distance (N,)`` (the sampled controls) and ``quality_<name> (N,)``
+  (``synthesis.QUALITY_KEYS``: ``max_penetration_m``, ``contact_dist_m``, ...);
+* ``format_version ()`` and ``signature ()`` (preset, seed, hand id, settings): a shard is
+  reused on resume only when both match.
+
+Shard ``s`` depends only on (seed, preset, s): objects and grasps use generators seeded from
+(seed, global object index), so a build is deterministic for a seed whatever the number of
+workers or interruptions.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .bps import BasisPointSet
+from .constants import BPS_SIZE
+from .synthesis import GRASP_TYPES, QUALITY_KEYS, GraspSynthesizer, SynthesisConfig
+from .training_objects import FAMILIES, sample_training_object
+
+__all__ = ['CORPUS_FORMAT_VERSION', 'PRESETS', 'CorpusPreset', 'CorpusArrays', 'build_corpus',
+           'load_corpus', 'shard_path', 'GRASP_TYPES', 'FAMILIES']
+
+CORPUS_FORMAT_VERSION = 1
+MANIFEST = 'manifest.json'
+
+
+@dataclass(frozen=True)
+class CorpusPreset:
+    name: str
+    num_objects: int
+    candidates_per_object: int
+    objects_per_shard: int
+    iterations: int
+    batch_size: int
+    families: tuple = FAMILIES
+
+
+PRESETS = {
+    # tests: two objects, one small batch each, a handful of accepted grasps, seconds
+    'smoke': CorpusPreset('smoke', num_objects=2, candidates_per_object=12, objects_per_shard=1,
+                          iterations=60, batch_size=12, families=('cylinder', 'rounded_box')),
+    # this machine (2 shared CPU cores): sized to finish in about 25 minutes
+    'default': CorpusPreset('default', num_objects=280, candidates_per_object=64,
+                            objects_per_shard=10, iterations=120, batch_size=64),
+    # a bigger machine
+    'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
+                          objects_per_shard=20, iterations=200, batch_size=128),
+}
+
+
+def shard_path(out_dir, index: int) -> Path:
+    return Path(out_dir) / f'shard_{index:04d}.npz'
+
+
+def _signature(preset: CorpusPreset, seed: int, hand_id: str, synth: SynthesisConfig) -> str:
+    blob = json.dumps({'preset': asdict(preset), 'seed': seed, 'hand': hand_id,
+                       'synthesis': repr(synth), 'version': CORPUS_FORMAT_VERSION},
+                      sort_keys=True, default=str)
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+def _synthesis_config(preset: CorpusPreset) -> SynthesisConfig:
+    return SynthesisConfig(iterations=preset.iterations, batch_size=preset.batch_size)
+
+
+# ---------------------------------------------------------------------------------------
+# Building one shard (runs in the main process or in a worker)
+# ---------------------------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _worker_state(hand_source: str | None, preset: CorpusPreset):
+    key = (hand_source, preset.name)
+    if _WORKER.get('key') != key:
+        from .hand_model import load_hand_model
+        hand = load_hand_model(hand_source)
+        _WORKER.update(key=key, hand=hand,
+                       synth=GraspSynthesizer(hand, _synthesis_config(preset)),
+                       bps=BasisPointSet(BPS_SIZE))
+    return _WORKER
+
+
+def _object_seed(seed: int, index: int) -> int:
+    return int(np.random.SeedSequence([int(seed), int(index), 7]).generate_state(1)[0])
+
+
+def build_shard(shard: int, preset: CorpusPreset, seed: int,
+                hand_source: str | None = None) -> dict:
+    """Arrays of shard ``shard`` (see the module docstring); deterministic."""
+    state = _worker_state(hand_source, preset)
+    synth: GraspSynthesizer = state['synth']
+    bps: BasisPointSet = state['bps']
+    first = shard * preset.objects_per_shard
+    last = min(preset.num_objects, first + preset.objects_per_shard)
+    per_obj, samples = [], []
+    for local, index in enumerate(range(first, last)):
+        family = preset.families[index % len(preset.families)]
+        rng = np.random.default_rng(_object_seed(seed, index))
+        obj = sample_training_object(rng, family)
+        gen = torch.Generator().manual_seed(_object_seed(seed, index) % (2 ** 62))
+        res = synth.synthesize(obj.points, obj.normals, obj.sdf,
+                               preset.candidates_per_object, gen)
+        code = bps.encode(obj.points)[0].numpy().astype(np.float32)   # (4096,)
+        per_obj.append(dict(global_index=index, name=obj.object_id,
+                            family=FAMILIES.index(family), extent=obj.extent,
+                            points=obj.points, normals=obj.normals, bps=code,
+                            attempts=res.attempts, accepted=res.accepted,
+                            rejections=res.rejections))
+        samples.append((local, index, res))
+    out = {
+        'format_version': np.int64(CORPUS_FORMAT_VERSION),
+        'object_global_index': np.array([o['global_index'] for o in per_obj], np.int64),
+        'object_name': np.array([o['name'] for o in per_obj]),
+        'object_family': np.array([o['family'] for o in per_obj], np.int8),
+        'object_extent': np.stack([o['extent'] for o in per_obj]).astype(np.float32),
+        'object_points': np.stack([o['points'] for o in per_obj]).astype(np.float32),
+        'object_normals': np.stack([o['normals'] for o in per_obj]).astype(np.float32),
+        'object_bps': np.stack([o['bps'] for o in per_obj]),
+        'object_attempts': np.stack([o['attempts'] for o in per_obj]).astype(np.int32),
+        'object_accepted': np.stack([o['accepted'] for o in per_obj]).astype(np.int32),
+    }
+    reasons = sorted({k for o in per_obj for k in o['rejections']})
+    for k in reasons:
+        out[f'object_rejected_{k}'] = np.array([o['rejections'].get(k, 0) for o in per_obj],
+                                               np.int32)
+    fields_ = ('beta', 'direction', 'root_distance', 'translation', 'pose', 'rot6d',
+               'distance_profile', 'target_direction', 'target_root_distance')
+    for f in fields_:
+        out[f] = np.concatenate([getattr(r, f) for _, _, r in samples]).astype(np.float32)
+    out['grasp_type'] = np.concatenate([r.grasp_type for _, _, r in samples]).astype(np.int8)
+    out['object_index'] = np.concatenate([np.full(len(r), l, np.int32)
+                                          for l, _, r in samples])
+    out['object_id'] = np.concatenate([np.full(len(r), g, np.int64) for _, g, r in samples])
+    for k in QUALITY_KEYS:
+        out[f'quality_{k}'] = np.concatenate([r.quality[k] for _, _, r in samples]
+                                             ).astype(np.float32)
+    return out
+
+
+def _build_shard_job(args):
+    shard, preset, seed, hand_source = args
+    torch.set_num_threads(1)
+    t0 = time.time()
+    arrays = build_shard(shard, preset, seed, hand_source)
+    return shard, arrays, time.time() - t0
+
+
+def _save_shard(path: Path, arrays: dict, signature: str) -> None:
+    tmp = path.with_suffix('.tmp.npz')
+    np.savez_compressed(tmp, signature=np.array(signature), **arrays)
+    os.replace(tmp, path)
+
+
+def _shard_done(path: Path, signature: str) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return (int(z['format_version']) == CORPUS_FORMAT_VERSION
+                    and str(z['signature']) == signature)
+    except Exception:  # noqa: BLE001 - a torn or foreign file is rebuilt
+        return False
+
+
+# ---------------------------------------------------------------------------------------
+def _manifest(out_dir: Path, preset: CorpusPreset, seed: int, hand, signature: str,
+              num_shards: int, elapsed_s: float, complete: bool) -> dict:
+    per_family = {f: {'attempts': 0, 'accepted': 0, 'objects': 0} for f in preset.families}
+    per_type = {t: {'attempts': 0, 'accepted': 0} for t in GRASP_TYPES}
+    rejections: dict[str, int] = {}
+    num_samples = num_objects = done = 0
+    for s in range(num_shards):
+        path = shard_path(out_dir, s)
+        if not _shard_done(path, signature):
+            continue
+        done += 1
+        with np.load(path, allow_pickle=False) as z:
+            fam = z['object_family']
+            att, acc = z['object_attempts'], z['object_accepted']
+            num_samples += int(z['grasp_type'].shape[0])
+            num_objects += int(fam.shape[0])
+            for i, fi in enumerate(fam):
+                rec = per_family[FAMILIES[int(fi)]]
+                rec['attempts'] += int(att[i].sum())
+                rec['accepted'] += int(acc[i].sum())
+                rec['objects'] += 1
+            for ti, t in enumerate(GRASP_TYPES):
+                per_type[t]['attempts'] += int(att[:, ti].sum())
+                per_type[t]['accepted'] += int(acc[:, ti].sum())
+            for k in z.files:
+                if k.startswith('object_rejected_'):
+                    name = k[len('object_rejected_'):]
+                    rejections[name] = rejections.get(name, 0) + int(z[k].sum())
+    for rec in list(per_family.values()) + list(per_type.values()):
+        rec['rate'] = round(rec['accepted'] / rec['attempts'], 4) if rec['attempts'] else None
+    attempts = sum(r['attempts'] for r in per_type.values())
+    bps = BasisPointSet(BPS_SIZE)
+    return {
+        'format_version': CORPUS_FORMAT_VERSION, 'complete': complete, 'seed': seed,
+        'preset': asdict(preset), 'signature': signature, 'hand_id': hand.hand_id,
+        'k': hand.num_profile_vertices, 'bps': {'num_points': bps.num_points,
+                                                'radius': bps.radius, 'seed': bps.seed},
+        'synthesis': repr(_synthesis_config(preset)),
+        'families': list(FAMILIES), 'grasp_types': list(GRASP_TYPES),
+        'num_shards': num_shards, 'shards_done': done, 'num_objects': num_objects,
+        'num_samples': num_samples, 'attempts': attempts,
+        'acceptance_rate': round(num_samples / attempts, 4) if attempts else None,
+        'acceptance_per_family': per_family, 'acceptance_per_type': per_type,
+        'rejections': rejections, 'build_time_s': round(elapsed_s, 1),
+        'accepted_per_s': round(num_samples / elapsed_s, 3) if elapsed_s > 0 else None,
+    }
+
+
+def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
+                 workers: int = 1, resume: bool = True, hand_source: str | None = None,
+                 progress: bool = True, status_file: str | None = None,
+                 num_objects: int | None = None) -> dict:
+    """Build (or finish) a corpus in ``out_dir``; returns the manifest.
+
+    ``preset``: a name in ``PRESETS`` or a ``CorpusPreset``; ``num_objects`` overrides the
+    preset's object count; ``resume`` keeps finished shards (same signature); ``workers``
+    processes build shards in parallel (one torch thread each); ``status_file``: a line
+    ``CORPUS_PARTIAL <dir> <n>`` is appended per finished shard and ``CORPUS_READY <dir> <n>``
+    at the end.
+    """
+    if isinstance(preset, str):
+        if preset not in PRESETS:
+            raise ValueError(f'preset: {preset!r} is not one of {sorted(PRESETS)}')
+        preset = PRESETS[preset]
+    if num_objects is not None:
+        if int(num_objects) < 1:
+            raise ValueError(f'num_objects: {num_objects} must be >= 1')
+        preset = replace(preset, num_objects=int(num_objects))
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f'seed: {seed!r} must be a non-negative integer')
+    if not 1 <= int(workers) <= 64:
+        raise ValueError(f'workers: {workers} outside [1, 64]')
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    from .hand_model import load_hand_model
+    hand = load_hand_model(hand_source)
+    signature = _signature(preset, int(seed), hand.hand_id, _synthesis_config(preset))
+    num_shards = -(-preset.num_objects // preset.objects_per_shard)
+    todo = [s for s in range(num_shards)
+            if not (resume and _shard_done(shard_path(out, s), signature))]
+    t0 = time.time()
+    prev = 0.0
+    mpath = out / MANIFEST
+    if mpath.is_file():
+        try:
+            old = json.loads(mpath.read_text())
+            if old.get('signature') == signature and resume:
+                prev = float(old.get('build_time_s') or 0.0)
+        except (OSError, ValueError):
+            pass
+
+    def finish_shard(s, arrays):
+        _save_shard(shard_path(out, s), arrays, signature)
+        man = _manifest(out, preset, int(seed), hand, signature, num_shards,
+                        prev + time.time() - t0, complete=False)
+        mpath.write_text(json.dumps(man, indent=1))
+        if status_file:
+            with open(status_file, 'a') as fh:
+                fh.write(f'CORPUS_PARTIAL {out.resolve()} {man["num_samples"]}\n')
+
+    from tqdm import tqdm
+    bar = tqdm(total=num_shards, initial=num_shards - len(todo), desc='corpus shards',
+               unit='shard', disable=not progress)
+    jobs = [(s, preset, int(seed), hand_source) for s in todo]
+    if int(workers) == 1 or len(jobs) <= 1:
+        threads = torch.get_num_threads()
+        try:
+            for job in jobs:
+                s, arrays, _ = _build_shard_job(job)
+                finish_shard(s, arrays)
+                bar.update(1)
+        finally:
+            torch.set_num_threads(threads)
+    else:
+        import multiprocessing as mp
+        with mp.get_context('spawn').Pool(int(workers)) as pool:
+            for s, arrays, _ in pool.imap_unordered(_build_shard_job, jobs):
+                finish_shard(s, arrays)
+                bar.update(1)
+    bar.close()
+    man = _manifest(out, preset, int(seed), hand, signature, num_shards,
+                    prev + time.time() - t0, complete=True)
+    mpath.write_text(json.dumps(man, indent=1))
+    if status_file:
+        with open(status_file, 'a') as fh:
+            fh.write(f'CORPUS_READY {out.resolve()} {man["num_samples"]}\n')
+    return man
+
+
+# ---------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------
+@dataclass
+class CorpusArrays:
+    """A whole corpus in memory (numpy). Per-sample rows N, objects O."""
+    object_bps: np.ndarray          # (O, 4096) float32
+    object_points: np.ndarray       # (O, P, 3) float32
+    object_normals: np.ndarray      # (O, P, 3) float32
+    object_family: np.ndarray       # (O,) int8 into FAMILIES
+    object_name: np.ndarray         # (O,) str
+    object_global_index: np.ndarray  # (O,) int64
+    object_index: np.ndarray        # (N,) int64 row into the object_* arrays
+    object_id: np.ndarray           # (N,) int64 the object's global index
+    shape: np.ndarray               # (N, 10) float32 beta
+    direction: np.ndarray           # (N, 3) float32 unit (achieved)
+    root_distance: np.ndarray       # (N,) float32 metres (achieved)
+    translation: np.ndarray         # (N, 3) float32 metres
+    pose: np.ndarray                # (N, 16, 3) float32 axis-angle
+    rot6d: np.ndarray               # (N, 16, 6) float32
+    distance_profile: np.ndarray    # (N, k) float32 metres
+    grasp_type: np.ndarray          # (N,) int64 into GRASP_TYPES
+    target_direction: np.ndarray    # (N, 3) float32 (sampled control)
+    target_root_distance: np.ndarray  # (N,) float32
+    quality: dict = field(default_factory=dict)   # name -> (N,) float32
+    manifest: dict = field(default_factory=dict)
+    GRASP_TYPES: tuple = GRASP_TYPES
+    FAMILIES: tuple = FAMILIES
+
+    def __len__(self) -> int:
+        return int(self.grasp_type.shape[0])
+
+    @property
+    def beta(self) -> np.ndarray:
+        return self.shape
+
+    @property
+    def bps(self) -> np.ndarray:
+        """(N, 4096) float32 per-sample BPS (expanded from ``object_bps``)."""
+        return self.object_bps[self.object_index]
+
+    def sample_bps(self, index) -> np.ndarray:
+        """BPS rows of the samples ``index`` (without expanding the whole corpus)."""
+        return self.object_bps[self.object_index[index]]
+
+
+def load_corpus(directory) -> CorpusArrays:
+    """Load every finished shard of a corpus directory (format version checked)."""
+    d = Path(directory)
+    mpath = d / MANIFEST
+    if not mpath.is_file():
+        raise ValueError(f'directory: {str(d)!r} has no {MANIFEST}; build it with '
+                         '`dcgrasp corpus --out DIR`')
+    man = json.loads(mpath.read_text())
+    if man.get('format_version') != CORPUS_FORMAT_VERSION:
+        raise ValueError(f'format_version: corpus {str(d)!r} has version '
+                         f'{man.get("format_version")!r}, this code reads '
+                         f'{CORPUS_FORMAT_VERSION}; rebuild it')
+    sig = man.get('signature')
+    obj_keys = ('object_bps', 'object_points', 'object_normals', 'object_family', 'object_name',
+                'object_global_index')
+    smp_keys = ('beta', 'direction', 'root_distance', 'translation', 'pose', 'rot6d',
+                'distance_profile', 'grasp_type', 'target_direction', 'target_root_distance',
+                'object_id')
+    objs = {k: [] for k in obj_keys}
+    smps = {k: [] for k in smp_keys}
+    qual = {k: [] for k in QUALITY_KEYS}
+    obj_index = []
+    offset = 0
+    for s in range(int(man['num_shards'])):
+        path = shard_path(d, s)
+        if not path.is_file():
+            continue
+        with np.load(path, allow_pickle=False) as z:
+            if int(z['format_version']) != CORPUS_FORMAT_VERSION:
+                raise ValueError(f'format_version: shard {path.name} has version '
+                                 f'{int(z["format_version"])}, expected {CORPUS_FORMAT_VERSION}')
+            if sig is not None and str(z['signature']) != sig:
+                continue                                    # stale shard of another build
+            for k in obj_keys:
+                objs[k].append(z[k])
+            for k in smp_keys:
+                smps[k].append(z[k])
+            for k in QUALITY_KEYS:
+                qual[k].append(z[f'quality_{k}'])
+            obj_index.append(z['object_index'].astype(np.int64) + offset)
+            offset += int(z['object_family'].shape[0])
+    if not obj_index:
+        raise ValueError(f'directory: {str(d)!r} holds no finished shard')
+    cat = {k: np.concatenate(v) for k, v in {**objs, **smps}.items()}
+    return CorpusArrays(
+        object_bps=cat['object_bps'], object_points=cat['object_points'],
+        object_normals=cat['object_normals'], object_family=cat['object_family'],
+        object_name=cat['object_name'], object_global_index=cat['object_global_index'],
+        object_index=np.concatenate(obj_index), object_id=cat['object_id'],
+        shape=cat['beta'], direction=cat['direction'], root_distance=cat['root_distance'],
+        translation=cat['translation'], pose=cat['pose'], rot6d=cat['rot6d'],
+        distance_profile=cat['distance_profile'],
+        grasp_type=cat['grasp_type'].astype(np.int64),
+        target_direction=cat['target_direction'],
+        target_root_distance=cat['target_root_distance'],
+        quality={k: np.concatenate(v) for k, v in qual.items()}, manifest=man)

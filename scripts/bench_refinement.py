@@ -1,0 +1,150 @@
+#!/usr/bin/env python3
+"""Benchmark of the grasp energy-based refinement (paper Sec. 3.3).
+
+1. Time: ``refine`` for 1, 8 and 32 candidates against a 2,048-point object (the evaluation
+   "can" at 100 %), default RefinementConfig, median of ``--repeats`` runs after one warm-up.
+   Candidates: ``place_hand`` with random directions, target = the placed profile pulled 1 cm
+   towards the surface (the pipeline's refinement-only target).
+2. Quality: the pipeline (shipped diffusion weights when present, else the refinement-only
+   path) on the evaluation objects, metrics before (init) and after refinement.
+
+Prints markdown tables and writes ``out/bench_refinement.json``.
+
+    .venv/bin/python scripts/bench_refinement.py [--repeats 5] [--scales 1.0] [--threads N]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from dcgrasp_ros.core import geometry  # noqa: E402
+from dcgrasp_ros.core.eval_objects import EVAL_OBJECTS, make_eval_object  # noqa: E402
+from dcgrasp_ros.core.hand_model import load_hand_model  # noqa: E402
+from dcgrasp_ros.core.pipeline import GraspPipeline, GraspRequest, PipelineConfig  # noqa: E402
+from dcgrasp_ros.core.placement import place_hand  # noqa: E402
+from dcgrasp_ros.core.refinement import RefinementConfig, refine  # noqa: E402
+
+
+def object_cloud(name: str, scale: float, n: int = 2048, seed: int = 0):
+    mesh = make_eval_object(name, scale)
+    rng = np.random.default_rng(seed)
+    pts, face = mesh.sample(n, return_index=True, seed=int(rng.integers(1 << 31))) \
+        if 'seed' in mesh.sample.__code__.co_varnames else mesh.sample(n, return_index=True)
+    return np.asarray(pts, np.float64), np.asarray(mesh.face_normals[face], np.float64)
+
+
+def time_refinement(hand, sizes, repeats: int, cfg: RefinementConfig) -> list[dict]:
+    pts, nrm = object_cloud('can', 1.0)
+    centre = 0.5 * (pts.min(0) + pts.max(0))
+    P = torch.tensor(pts - centre, dtype=torch.float32)
+    N = torch.tensor(nrm, dtype=torch.float32)
+    rows = []
+    for B in sizes:
+        g = torch.Generator().manual_seed(B)
+        d = torch.randn(B, 3, generator=g)
+        r = 0.05 + 0.06 * torch.rand(B, generator=g)
+        beta = torch.randn(B, 10, generator=g)
+        t0, p0 = place_hand(hand, d, r, beta, P, N, generator=g)
+        with torch.no_grad():
+            prof = geometry.distance_profile(hand(t0, p0, beta).vertices, hand.profile_vertex_ids,
+                                             P, N)
+        target = (prof - 0.01).clamp_min(0.0)
+        refine(hand, t0, p0, beta, target, r, P, N, cfg)                      # warm-up
+        times, iters = [], []
+        for k in range(repeats):
+            t = time.perf_counter()
+            res = refine(hand, t0, p0, beta, target, r, P, N, cfg,
+                         generator=torch.Generator().manual_seed(k))
+            times.append(time.perf_counter() - t)
+            iters.append(res.iterations)
+        rows.append({'candidates': B, 'median_s': statistics.median(times),
+                     'min_s': min(times), 'iterations': statistics.median(iters),
+                     'failed': int(res.failed.sum())})
+    return rows
+
+
+def quality(scales, num: int, seed: int) -> tuple[str, list[dict]]:
+    pipe = GraspPipeline(PipelineConfig())
+    rows = []
+    for name in EVAL_OBJECTS:
+        for scale in scales:
+            pts, nrm = object_cloud(name, scale, seed=seed)
+            res = pipe.generate(pts, nrm, GraspRequest(num_samples=num, seed=seed))
+            m = res.metrics
+
+            def mean(key):
+                return float(np.mean([float(x[key]) for x in m]))
+            rows.append({
+                'object': name, 'scale': scale,
+                'init_pen_mm': 1000 * mean('init_max_penetration_m'),
+                'pen_mm': 1000 * mean('max_penetration_m'),
+                'init_profile_err_mm': 1000 * mean('init_profile_error_m'),
+                'profile_err_mm': 1000 * mean('profile_error_m'),
+                'init_r_err_mm': 1000 * mean('init_root_distance_error_m'),
+                'r_err_mm': 1000 * mean('root_distance_error_m'),
+                'init_angle_deg': mean('init_angle_error_deg'), 'angle_deg': mean('angle_error_deg'),
+                'contact_pct': 100 * mean('in_contact'), 'failed_pct': 100 * mean('failed'),
+                'refinement_s': res.timings['refinement_s']})
+    return pipe.generator_name, rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--repeats', type=int, default=5)
+    ap.add_argument('--sizes', type=int, nargs='+', default=[1, 8, 32])
+    ap.add_argument('--scales', type=float, nargs='+', default=[1.0])
+    ap.add_argument('--num', type=int, default=8, help='grasps per object in the quality run')
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
+    ap.add_argument('--skip-quality', action='store_true')
+    ap.add_argument('--out', default=str(ROOT / 'out' / 'bench_refinement.json'))
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    hand = load_hand_model()
+    cfg = RefinementConfig()
+    load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan')
+    timing = time_refinement(hand, args.sizes, args.repeats, cfg)
+    print(f'## Refinement time (2,048-point object, default config: {cfg.iterations} max iterations, '
+          f'torch threads {torch.get_num_threads()}, load average {load:.1f})\n')
+    print('| candidates | median s | min s | iterations | failed |')
+    print('|---:|---:|---:|---:|---:|')
+    for r in timing:
+        print(f"| {r['candidates']} | {r['median_s']:.3f} | {r['min_s']:.3f} | "
+              f"{r['iterations']:.0f} | {r['failed']} |")
+    out = {'config': cfg.__dict__, 'threads': torch.get_num_threads(), 'load_average': load,
+           'timing': timing}
+    if not args.skip_quality:
+        gen, rows = quality(args.scales, args.num, args.seed)
+        print(f'\n## Metrics before -> after refinement (candidates: {gen}, {args.num} per object)\n')
+        print('| object | scale | pen mm | profile err mm | r err mm | angle deg | contact % | failed % |')
+        print('|---|---:|---:|---:|---:|---:|---:|---:|')
+        for r in rows:
+            print(f"| {r['object']} | {r['scale']:.1f} | {r['init_pen_mm']:.1f} -> {r['pen_mm']:.1f} | "
+                  f"{r['init_profile_err_mm']:.1f} -> {r['profile_err_mm']:.1f} | "
+                  f"{r['init_r_err_mm']:.1f} -> {r['r_err_mm']:.1f} | "
+                  f"{r['init_angle_deg']:.1f} -> {r['angle_deg']:.1f} | {r['contact_pct']:.0f} | "
+                  f"{r['failed_pct']:.0f} |")
+        out['generator'] = gen
+        out['quality'] = rows
+    path = Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    print(f'\nwrote {path}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
