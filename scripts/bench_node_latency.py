@@ -238,7 +238,8 @@ def main(argv=None) -> int:
         if getattr(args, name) < 1:
             p.error(f'--{name} must be >= 1')
 
-    domain = args.domain_id if args.domain_id is not None else 120 + os.getpid() % 100
+    # 0-101 is the range that is safe on Linux (higher ids reach the ephemeral port range)
+    domain = args.domain_id if args.domain_id is not None else 20 + os.getpid() % 80
     log_dir = tempfile.mkdtemp(prefix='dcgrasp_latency_')
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_LOG_DIR=log_dir, PYTHONUNBUFFERED='1')

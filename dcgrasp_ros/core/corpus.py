@@ -68,8 +68,8 @@ PRESETS = {
     'smoke': CorpusPreset('smoke', num_objects=2, candidates_per_object=12, objects_per_shard=1,
                           iterations=60, batch_size=12, families=('cylinder', 'rounded_box')),
     # this machine (2 shared CPU cores): sized to finish in about 25 minutes
-    'default': CorpusPreset('default', num_objects=280, candidates_per_object=64,
-                            objects_per_shard=10, iterations=120, batch_size=64),
+    'default': CorpusPreset('default', num_objects=200, candidates_per_object=32,
+                            objects_per_shard=8, iterations=100, batch_size=32),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),

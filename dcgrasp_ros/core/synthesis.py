@@ -71,8 +71,8 @@ class FilterThresholds:
 
 @dataclass(frozen=True)
 class SynthesisConfig:
-    batch_size: int = 64
-    iterations: int = 120
+    batch_size: int = 48
+    iterations: int = 100
     lr_translation: float = 2.5e-3           # Adam step sizes: m, rad, rad
     lr_rotation: float = 1.5e-2
     lr_joints: float = 4e-2
@@ -88,7 +88,7 @@ class SynthesisConfig:
     w_contact: float = 60.0
     w_close: float = 5.0
     w_pen: float = 600.0
-    w_obj_in_hand: float = 300.0
+    w_obj_in_hand: float = 100.0
     w_finger: float = 2000.0
     w_stability: float = 0.5
     w_prior: float = 0.05
@@ -313,6 +313,8 @@ class GraspSynthesizer:
             segs.append((0, ('joint', j)))
             fingers_of.append(5)
         self.segments = segs
+        self.tip_segment = torch.as_tensor([1.0 if k == 'vertex' else 0.0
+                                            for _, (k, _) in segs], dtype=dt)
         self.segment_finger = torch.as_tensor(fingers_of)
         J = rest.joints[0].numpy()
         radii = []
@@ -324,8 +326,9 @@ class GraspSynthesizer:
             ab = end - J[j]
             t = np.clip((members - J[j]) @ ab / (ab @ ab), 0, 1)
             dist = np.linalg.norm(members - (J[j] + t[:, None] * ab), axis=1)
-            radii.append(float(np.median(dist)) if len(dist) else 0.007)
-        self.segment_radius = torch.as_tensor(radii, dtype=dt)           # (15,) rest metres
+            radii.append(0.8 * float(np.quantile(dist, 0.2)) if len(dist) else 0.005)
+        radii[self.num_finger_segments:] = [0.7 * r for r in radii[self.num_finger_segments:]]
+        self.segment_radius = torch.as_tensor(radii, dtype=dt)           # (19,) rest metres
         tip_local = [pos[int(t)] for t in tips]
         self.tip_local = torch.as_tensor(tip_local)
         lim = hand.joint_limits.to(dt)
@@ -387,11 +390,9 @@ class GraspSynthesizer:
         e['close'] = close
         e['pen'] = ((-sd - cfg.pen_tolerance_m).clamp_min(0.0)).sum(1)
         # phalanx capsules: (B, 15) start/end points
-        starts = joints[:, [j for j, _ in self.segments]]                # (B, 15, 3)
-        ends = torch.stack([joints[:, c] if k == 'joint' else verts[:, self.tip_map[c]]
-                            for _, (k, c) in self.segments], 1)          # (B, 15, 3)
+        starts, ends = self._capsules(joints, verts, seg_r)              # (B, C, 3) each
         dist = _capsule_distance(obj_pts, starts, ends)                 # (B, C, P)
-        e['obj_in_hand'] = (seg_r[:, :, None] - 0.001 - dist).clamp_min(0.0).sum((1, 2))
+        e['obj_in_hand'] = (seg_r[:, :, None] - 0.002 - dist).clamp_min(0.0).sum((1, 2))
         # finger-finger: 2 spheres per finger segment (mid and end)
         nf = self.num_finger_segments
         ab = (ends - starts)[:, :nf]
@@ -535,7 +536,7 @@ class GraspSynthesizer:
         for it in range(n_it):
             R = R0 @ axis_angle_to_matrix(omega)
             if it % 10 == 0:            # the object points nearest to the hand's capsules
-                obj_pts = self._near_points(pts, skin, t, R, anat, K)   # (B, K, 3)
+                obj_pts = self._near_points(pts, skin, t, R, anat, K, seg_r)   # (B, K, 3)
             total, _ = self._energy(sdf, obj_pts, skin, seg_r, t, R, anat, ctrl, masks,
                                     it / max(n_it - 1, 1))
             opt.zero_grad(set_to_none=True)
@@ -546,21 +547,30 @@ class GraspSynthesizer:
                 anat.copy_(torch.maximum(torch.minimum(anat, self.lim_hi), self.lim_lo))
         with torch.no_grad():
             R = R0 @ axis_angle_to_matrix(omega)
-            obj_pts = self._near_points(pts, skin, t, R, anat, K)
+            obj_pts = self._near_points(pts, skin, t, R, anat, K, seg_r)
             _, e = self._energy(sdf, obj_pts, skin, seg_r, t, R, anat, ctrl, masks, 1.0)
             local = torch.einsum('jab,Bjb->Bja', self.frames[1:], anat)
             pose = torch.cat([matrix_to_axis_angle(R)[:, None], local], 1)   # (B, 16, 3)
             return self._filter(sdf, pts, nrm, ctx, ctrl, t.detach(), pose, masks, e)
 
-    @torch.no_grad()
-    def _near_points(self, pts: Tensor, skin: '_Skin', t: Tensor, R: Tensor, anat: Tensor,
-                     K: int) -> Tensor:
-        """The ``K`` object points closest to each hand's phalanx/palm capsules (B, K, 3)."""
-        local = torch.einsum('jab,Bjb->Bja', self.frames[1:], anat)
-        verts, joints = skin(t, R, local)
+    def _capsules(self, joints: Tensor, verts: Tensor, seg_r: Tensor):
+        """Phalanx and palm capsule axes (B, C, 3) start/end; a distal axis stops one
+        radius short of the fingertip vertex so that the capsule ends at the tip."""
         starts = joints[:, [j for j, _ in self.segments]]
         ends = torch.stack([joints[:, c] if k == 'joint' else verts[:, self.tip_map[c]]
                             for _, (k, c) in self.segments], 1)
+        axis = ends - starts
+        unit = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        shorten = (seg_r * self.tip_segment)[..., None]                  # (B, C, 1)
+        return starts, ends - shorten * unit
+
+    @torch.no_grad()
+    def _near_points(self, pts: Tensor, skin: '_Skin', t: Tensor, R: Tensor, anat: Tensor,
+                     K: int, seg_r: Tensor) -> Tensor:
+        """The ``K`` object points closest to each hand's phalanx/palm capsules (B, K, 3)."""
+        local = torch.einsum('jab,Bjb->Bja', self.frames[1:], anat)
+        verts, joints = skin(t, R, local)
+        starts, ends = self._capsules(joints, verts, seg_r)
         B = t.shape[0]
         d = _capsule_distance(pts[None].expand(B, -1, -1), starts, ends).amin(1)  # (B, P)
         idx = d.topk(K, dim=1, largest=False).indices                    # (B, K)

@@ -1,0 +1,120 @@
+"""Smoke corpus: determinism, filter thresholds re-measured with the metrics module, stored
+conditions consistent with the stored pose, loader round trip, format version check."""
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from dcgrasp_ros.core import geometry, metrics
+from dcgrasp_ros.core.bps import BasisPointSet
+from dcgrasp_ros.core.corpus import (CORPUS_FORMAT_VERSION, GRASP_TYPES, build_corpus,
+                                     load_corpus, shard_path)
+from dcgrasp_ros.core.hand_model import hand_direction, load_hand_model
+from dcgrasp_ros.core.synthesis import FilterThresholds
+
+
+@pytest.fixture(scope='module')
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp('corpus_a')
+    man = build_corpus(out, preset='smoke', seed=3, progress=False)
+    return out, man, load_corpus(out)
+
+
+@pytest.fixture(scope='module')
+def hand():
+    return load_hand_model()
+
+
+def test_manifest_and_shapes(built, hand):
+    out, man, c = built
+    assert man['format_version'] == CORPUS_FORMAT_VERSION and man['complete']
+    assert man['num_samples'] == len(c) > 0
+    assert man['hand_id'] == hand.hand_id and man['k'] == hand.num_profile_vertices
+    n, k = len(c), hand.num_profile_vertices
+    assert c.bps.shape == (n, 4096) and c.bps.dtype == np.float32
+    assert c.object_bps.shape[0] == c.object_points.shape[0]
+    assert c.shape.shape == (n, 10) and c.direction.shape == (n, 3)
+    assert c.root_distance.shape == (n,) and c.translation.shape == (n, 3)
+    assert c.pose.shape == (n, 16, 3) and c.rot6d.shape == (n, 16, 6)
+    assert c.distance_profile.shape == (n, k)
+    assert c.grasp_type.min() >= 0 and c.grasp_type.max() < len(GRASP_TYPES)
+    np.testing.assert_array_equal(c.sample_bps(np.arange(n)), c.bps)
+    enc = BasisPointSet(4096).encode(c.object_points[0])[0].numpy()
+    np.testing.assert_allclose(c.object_bps[0], enc, atol=1e-6)
+    assert set(man['acceptance_per_type']) == set(GRASP_TYPES)
+
+
+def test_deterministic_for_a_seed(built, tmp_path):
+    _, _, a = built
+    build_corpus(tmp_path, preset='smoke', seed=3, progress=False)
+    b = load_corpus(tmp_path)
+    for name in ('shape', 'direction', 'root_distance', 'translation', 'pose', 'rot6d',
+                 'distance_profile', 'grasp_type', 'object_id', 'object_bps'):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def _hand_outputs(c, hand):
+    with torch.no_grad():
+        return hand(torch.as_tensor(c.translation), torch.as_tensor(c.pose),
+                    torch.as_tensor(c.shape))
+
+
+def test_samples_pass_the_filter_when_remeasured(built, hand):
+    _, _, c = built
+    th = FilterThresholds()
+    out = _hand_outputs(c, hand)
+    faces = hand.faces.numpy()
+    for o in np.unique(c.object_index):
+        rows = np.nonzero(c.object_index == o)[0]
+        ctx = metrics.ObjectContext(c.object_points[o], c.object_normals[o])
+        ms = metrics.evaluate_grasps(out.vertices[rows].numpy(), faces, ctx,
+                                     config=metrics.MetricsConfig(compute_volume=False))
+        for m in ms:
+            assert m.max_pen_mm / 1000.0 <= th.max_penetration_m + 1e-6, m
+            assert m.min_distance_mm / 1000.0 < th.contact_m, m
+            assert m.fcon_5mm_pct == 100.0
+    jv = hand.joint_limit_violation(torch.as_tensor(c.pose))
+    assert float(jv.max()) <= th.max_joint_violation
+    assert (c.quality['max_penetration_m'] <= th.max_penetration_m).all()
+
+
+def test_stored_conditions_match_the_pose(built, hand):
+    _, _, c = built
+    out = _hand_outputs(c, hand)
+    d = hand_direction(out.vertices, hand).numpy()
+    np.testing.assert_allclose(d, c.direction, atol=1e-5)
+    for o in np.unique(c.object_index):
+        rows = np.nonzero(c.object_index == o)[0]
+        pts = torch.as_tensor(c.object_points[o])
+        r = geometry.root_distance(out.joints[rows, 0], pts).numpy()
+        np.testing.assert_allclose(r, c.root_distance[rows], atol=1e-5)
+        prof = geometry.distance_profile(out.vertices[rows], hand.profile_vertex_ids, pts,
+                                         torch.as_tensor(c.object_normals[o])).numpy()
+        np.testing.assert_allclose(prof, c.distance_profile[rows], atol=1e-5)
+    from dcgrasp_ros.core.rotation import axis_angle_to_rot6d
+    np.testing.assert_allclose(axis_angle_to_rot6d(torch.as_tensor(c.pose)).numpy(), c.rot6d,
+                               atol=1e-5)
+
+
+def test_resume_skips_finished_shards(built):
+    out, man, _ = built
+    path = shard_path(out, 0)
+    before = os.stat(path).st_mtime_ns
+    again = build_corpus(out, preset='smoke', seed=3, progress=False)
+    assert os.stat(path).st_mtime_ns == before
+    assert again['num_samples'] == man['num_samples']
+
+
+def test_format_version_is_checked(built, tmp_path):
+    out, _, _ = built
+    for name in os.listdir(out):
+        (tmp_path / name).write_bytes((out / name).read_bytes())
+    man = json.loads((tmp_path / 'manifest.json').read_text())
+    man['format_version'] = CORPUS_FORMAT_VERSION + 1
+    (tmp_path / 'manifest.json').write_text(json.dumps(man))
+    with pytest.raises(ValueError, match='format_version'):
+        load_corpus(tmp_path)
+    with pytest.raises(ValueError, match='preset'):
+        build_corpus(tmp_path, preset='huge')
