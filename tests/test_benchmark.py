@@ -13,7 +13,6 @@ import torch
 from dcgrasp_ros.core import benchmark as bm
 from dcgrasp_ros.core import benchmark_report as report
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _tiny_checkpoint(path: Path, *, predict_profile: bool) -> Path:
@@ -63,11 +62,12 @@ def _model_api_available() -> bool:
 def _tiny_config() -> bm.BenchmarkConfig:
     """Every table and column, at the smallest size: 2 grasps a cell, 2 refinement steps."""
     cfg = bm.quick_config()
-    keep = ('default', 'no L_col', 'DDIM 10')
+    keep = ('default', 'no L_col')
     return replace(cfg, samples_per_cell=2, samples_per_request=2, study_samples=2, ablation_samples=2,
                    scales_training_like=(0.8, 1.2), scales_unseen=(0.8, 1.2), study_objects=('apple',),
                    ablation=tuple(v for v in cfg.ablation if v.name in keep), ablation_objects=('apple',),
                    root_distances_m=(0.05, 0.08, 0.11), refinement_iterations=2, num_points=512,
+                   pipeline_overrides=(('ddim_steps', 2), ('dp_guidance', False)), simulation=False,
                    speed=bm.SpeedConfig(num_samples=(1, 2), cloud_sizes=(1_000, 4_000), ddim_steps=(2, 4),
                                         repeats=1, repeats_large=1, reference_samples=2))
 

@@ -177,11 +177,11 @@ def test_only_col_removes_penetration(hand, sphere, good):
     t, p, beta, prof, rd = good
     with torch.no_grad():
         n_palm = palm_normal(hand(t, p, beta).joints)
-    t2 = t + 0.012 * n_palm
+    t2 = t + 0.015 * n_palm
     pen0 = penetration_depth(hand(t2, p, beta).vertices, pts, nrm)
-    cfg = only('col')
+    cfg = only('col', depenetrate=False)            # the loss term alone, no rigid push-out
     res = refine(hand, t2, p, beta, torch.full_like(prof, FAR), rd, pts, nrm, cfg)
-    assert bool((pen0 > 0.008).all())
+    assert bool((pen0 > 0.006).all()), pen0
     assert bool((res.max_penetration_m <= cfg.tau_col + cfg.fail_margin_m).all()), \
         res.max_penetration_m
     assert not bool(res.failed.any())

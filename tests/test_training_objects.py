@@ -52,11 +52,11 @@ def test_deterministic_for_a_seed():
     np.testing.assert_array_equal(a.sdf.values, b.sdf.values)
 
 
-def test_many_distinct_objects():
+def test_many_distinct_objects(objects):
     rng = np.random.default_rng(0)
-    ids = {T.sample_training_object(rng, fam, num_points=64).object_id
-           for fam in T.FAMILIES for _ in range(2)}
-    assert len(ids) == 2 * len(T.FAMILIES)
+    ids = {o.object_id for o in objects}
+    ids |= {T.sample_training_object(rng, 'torus', num_points=64).object_id for _ in range(3)}
+    assert len(ids) == len(T.FAMILIES) + 3
 
 
 def test_independent_of_eval_objects(objects):

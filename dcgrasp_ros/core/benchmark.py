@@ -37,7 +37,7 @@ numbers do not depend on which other cells ran.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 import datetime as _dt
 import hashlib
 import json
@@ -47,7 +47,6 @@ from pathlib import Path
 import platform
 import resource
 import subprocess
-import sys
 import time
 import traceback
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
@@ -245,6 +244,8 @@ class BenchmarkConfig:
     intersection_volume: bool = True
     # refinement iterations override (quick preset); None keeps the pipeline default
     refinement_iterations: Optional[int] = None
+    # PipelineConfig field overrides for every model, e.g. (('ddim_steps', 4),); () = defaults
+    pipeline_overrides: Tuple[Tuple[str, Any], ...] = ()
     seed: int = 0
     time_budget_s: Optional[float] = 7200.0
     speed: SpeedConfig = SpeedConfig()
@@ -524,6 +525,7 @@ def make_pipeline_config(checkpoint: Optional[str], device: str, bench: Benchmar
     notes = [] if notes is None else notes
     cfg = _pl.PipelineConfig(checkpoint=checkpoint if checkpoint else getattr(_pl, 'NO_CHECKPOINT', None),
                              device=device, max_points=max(bench.num_points, 32))
+    cfg = _override_dataclass(cfg, bench.pipeline_overrides, 'PipelineConfig', notes)
     ref = cfg.refinement
     if bench.refinement_iterations is not None:
         ref = _override_dataclass(ref, [('iterations', bench.refinement_iterations)], 'RefinementConfig', notes)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 from pathlib import Path
 import re
@@ -438,7 +437,9 @@ def _protocol_text(cfg: dict, result: dict) -> str:
             f'clipped to [{c.get("root_distance_min_m", 0) * 100:.0f}, {c.get("root_distance_max_m", 0) * 100:.0f}] cm; '
             f'shape N(0, I) (Table 4 also U[-{c.get("shape_bound", 3)}, {c.get("shape_bound", 3)}]); seed {cfg.get("seed")}. '
             'Share metrics (Pen, F-Con) are % of grasps with the std over the pooled object/scale cells; '
-            'other stds are over grasps. Baseline: the pose-only model\'s candidates, no refinement.')
+            'other stds are over grasps. Baseline: the pose-only model\'s candidates, no refinement. '
+            'The paper samples its controls "from a normal distribution" without giving it (Table 1\'s caption '
+            'prints "root distance 7 mm"), so the distributions above are ours; Table 3 fixes r instead.')
 
 
 def _extra_explanation(cfg: dict) -> str:

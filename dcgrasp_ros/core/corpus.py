@@ -67,7 +67,9 @@ PRESETS = {
     # tests: two objects, one small batch each, a handful of accepted grasps, seconds
     'smoke': CorpusPreset('smoke', num_objects=2, candidates_per_object=12, objects_per_shard=1,
                           iterations=60, batch_size=12, families=('cylinder', 'rounded_box')),
-    # this machine (2 shared CPU cores): sized to finish in about 25 minutes
+    # this machine (2 CPU cores shared with other jobs): measured 0.9 accepted grasps/s with
+    # --workers 2 at a load average of 5-7 (about 2.5k grasps, 41 % acceptance, ~50 min);
+    # on an idle 2-core machine expect about 2-3x that
     'default': CorpusPreset('default', num_objects=200, candidates_per_object=32,
                             objects_per_shard=8, iterations=100, batch_size=32),
     # a bigger machine
@@ -81,6 +83,10 @@ def shard_path(out_dir, index: int) -> Path:
 
 
 def _signature(preset: CorpusPreset, seed: int, hand_id: str, synth: SynthesisConfig) -> str:
+    """What a shard's content depends on. The object count is the preset's nominal one, so
+    a build truncated with ``num_objects`` (or extended) reuses the same shards."""
+    if preset.name in PRESETS:
+        preset = replace(preset, num_objects=PRESETS[preset.name].num_objects)
     blob = json.dumps({'preset': asdict(preset), 'seed': seed, 'hand': hand_id,
                        'synthesis': repr(synth), 'version': CORPUS_FORMAT_VERSION},
                       sort_keys=True, default=str)
@@ -179,13 +185,15 @@ def _save_shard(path: Path, arrays: dict, signature: str) -> None:
     os.replace(tmp, path)
 
 
-def _shard_done(path: Path, signature: str) -> bool:
+def _shard_done(path: Path, signature: str, num_objects: int | None = None) -> bool:
     if not path.is_file():
         return False
     try:
         with np.load(path, allow_pickle=False) as z:
             return (int(z['format_version']) == CORPUS_FORMAT_VERSION
-                    and str(z['signature']) == signature)
+                    and str(z['signature']) == signature
+                    and (num_objects is None
+                         or int(z['object_family'].shape[0]) == num_objects))
     except Exception:  # noqa: BLE001 - a torn or foreign file is rebuilt
         return False
 
@@ -269,8 +277,10 @@ def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
     hand = load_hand_model(hand_source)
     signature = _signature(preset, int(seed), hand.hand_id, _synthesis_config(preset))
     num_shards = -(-preset.num_objects // preset.objects_per_shard)
+    def expected(s):                       # objects in shard s
+        return min(preset.objects_per_shard, preset.num_objects - s * preset.objects_per_shard)
     todo = [s for s in range(num_shards)
-            if not (resume and _shard_done(shard_path(out, s), signature))]
+            if not (resume and _shard_done(shard_path(out, s), signature, expected(s)))]
     t0 = time.time()
     prev = 0.0
     mpath = out / MANIFEST

@@ -11,9 +11,9 @@ minimising, per candidate and batched over candidates with Adam,
       w_i  = exp(-delta * D_hat_i^2)                     (delta = 5000 per m^2)
       L_ge = sum_i w_i (D_opt_i - D_hat_i)^2 / (sum_i w_i + 1e-9)
 
-  with ``D_opt`` recomputed at every step from the posed hand: the signed distance of the k
-  profile vertices to their nearest object point (``geometry.signed_distance``; the same
-  numbers as ``geometry.distance_profile``).
+  with ``D_opt`` recomputed at every step from the posed hand: the signed distance
+  ``<n_nn, v - p_nn>`` of the k profile vertices to their nearest object point (the formula of
+  ``geometry.signed_distance`` / ``geometry.distance_profile``; the tests check they agree).
 * ``L_root = (r_opt - r_hat)^2``, ``r`` = distance from the root joint (joint 0, wrist) to the
   nearest object point (``geometry.root_distance``).
 * ``L_reg = sum_{j=1..15} ||theta_opt^j - theta_hat^j||^2`` over the LOCAL joint rotations
@@ -30,8 +30,15 @@ minimising, per candidate and batched over candidates with Adam,
 Speed: the object cloud is subsampled to ``max_object_points`` points (uniformly at random,
 from the caller's generator; the full cloud is used for the final penetration check), the
 energy uses only the k profile vertices, and collisions a fixed, farthest-point-sampled subset
-of ``num_collision_vertices`` further hand vertices. All candidates are optimised in one batch
-(no Python loop over candidates).
+of ``num_collision_vertices`` further hand vertices; only those vertices are skinned inside the
+loop (``_SubsetSkin``: the hand model's kinematics with beta fixed, FK batched per tree
+depth). Nearest neighbours come from scipy k-d trees on CPU (one query for the whole batch,
+``nn_refresh`` sets how often the correspondences are recomputed) and from brute force on
+CUDA. All candidates are optimised in one batch (no Python loop over candidates).
+
+Deep starts: before the loop, candidates deeper than ``tau_col`` are pushed out rigidly along
+the mean object normal at their penetrating vertices (``depenetrate``), so that the optimiser
+does not have to escape by contorting the fingers.
 
 Robustness: losses pass through ``nan_to_num``; gradients are sanitised (non-finite entries
 zeroed) and clipped per candidate; the result is the best finite iterate of each candidate
@@ -83,7 +90,7 @@ class RefinementConfig:
     """Weight of L_root (m^2)."""
     w_reg: float = 1e-3
     """Weight of L_reg (rad^2)."""
-    w_col: float = 1.0
+    w_col: float = 20.0
     """Weight of L_col (sum of squared excess depths, m^2)."""
     w_limit: float = 0.1
     """Weight of the joint-limit violation (rad^2)."""
@@ -158,7 +165,10 @@ class RefinementResult:
     """Refined candidates (best finite iterate of each) and diagnostics.
 
     ``losses`` and ``initial_losses`` hold the unweighted terms ``ge, root, reg, col, limit``
-    and the weighted ``total`` (each ``(B,)``), at the returned and at the initial pose.
+    and the weighted ``total`` (each ``(B,)``), at the returned and at the caller's candidate
+    (before the push-out of ``RefinementConfig.depenetrate``). Since the initial iterate is a
+    candidate for "best" too, ``losses['total']`` never exceeds the loss at the start of the
+    loop.
     """
 
     translation: Tensor            # (B, 3) metres
@@ -534,6 +544,9 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     energy = _Energy(hand, shape, target_profile, target_root, pose_hat, pts_sub, nrm_sub, cfg,
                      query_ids)
 
+    with torch.no_grad():
+        initial_losses = {n: v.detach().clone()
+                          for n, v in energy(translation, pose).items() if n in LOSS_NAMES}
     t_start = translation.detach()
     if cfg.depenetrate:
         t_start = _depenetrate(energy, t_start, pose.detach(), cfg.tau_col)
@@ -550,15 +563,11 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     active = torch.ones(B, dtype=torch.bool, device=device)
     converged = torch.zeros(B, dtype=torch.bool, device=device)
     steps = torch.zeros(B, dtype=torch.long, device=device)
-    initial_losses = None
-    initial_pen = None
     n_iter = cfg.iterations
     it = 0
     for it in range(n_iter + 1):
         terms = energy(t_var, p_var, refresh=(it % cfg.nn_refresh == 0))
         total = terms['total']                                    # (B,)
-        if initial_losses is None:
-            initial_losses = {n: terms[n].detach().clone() for n in LOSS_NAMES}
         with torch.no_grad():
             cur = total.detach()
             finite = torch.isfinite(cur) & torch.isfinite(t_var).all(1) \
