@@ -6,7 +6,14 @@
    Candidates: ``place_hand`` with random directions, target = the placed profile pulled 1 cm
    towards the surface (the pipeline's refinement-only target).
 2. Quality: the pipeline (shipped diffusion weights when present, else the refinement-only
-   path) on the evaluation objects, metrics before (init) and after refinement.
+   path; ``--checkpoint`` picks another) on the evaluation objects at ``--scales``, metrics
+   before (init) and after refinement: the pipeline's own (cloud-based) ones and the TRUE
+   penetration depth and contact measured against the evaluation mesh
+   (``geometry.MeshDistance``): share of grasps deeper than 5 mm, share with some hand vertex
+   within 5 mm of the surface.
+
+Timings are contended on a shared CPU: the load average is printed with them; compare ratios
+within one run.
 
 Prints markdown tables and writes ``out/bench_refinement.json``.
 
@@ -75,18 +82,37 @@ def time_refinement(hand, sizes, repeats: int, cfg: RefinementConfig) -> list[di
     return rows
 
 
-def quality(scales, num: int, seed: int) -> tuple[str, list[dict]]:
-    pipe = GraspPipeline(PipelineConfig())
+def mesh_metrics(md: geometry.MeshDistance, verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """True max penetration (m) and min unsigned distance (m) per grasp, verts (N, S, 3)."""
+    sd = md(verts.reshape(-1, 3))[0].reshape(verts.shape[:2])
+    return np.maximum(-sd, 0).max(1), np.abs(sd).min(1)
+
+
+def quality(scales, num: int, seed: int, checkpoint=None, objects=EVAL_OBJECTS,
+            dp_guidance=None) -> tuple[str, list[dict]]:
+    kw = {} if dp_guidance is None else {'dp_guidance': dp_guidance}
+    pipe = GraspPipeline(PipelineConfig(checkpoint=checkpoint, **kw))
     rows = []
-    for name in EVAL_OBJECTS:
+    for name in objects:
         for scale in scales:
+            mesh = make_eval_object(name, scale)
+            md = geometry.MeshDistance(mesh)
             pts, nrm = object_cloud(name, scale, seed=seed)
             res = pipe.generate(pts, nrm, GraspRequest(num_samples=num, seed=seed))
             m = res.metrics
+            pen0, gap0 = mesh_metrics(md, res.init_hand_vertices)
+            pen1, gap1 = mesh_metrics(md, res.hand_vertices)
 
             def mean(key):
                 return float(np.mean([float(x[key]) for x in m]))
             rows.append({
+                'true_init_pen_mm': 1000 * float(pen0.mean()),
+                'true_pen_mm': 1000 * float(pen1.mean()),
+                'true_init_pen5_pct': 100 * float((pen0 > 0.005).mean()),
+                'true_pen5_pct': 100 * float((pen1 > 0.005).mean()),
+                'true_init_contact5_pct': 100 * float((gap0 <= 0.005).mean()),
+                'true_contact5_pct': 100 * float((gap1 <= 0.005).mean()),
+                'total_s': res.timings['total_s'],
                 'object': name, 'scale': scale,
                 'init_pen_mm': 1000 * mean('init_max_penetration_m'),
                 'pen_mm': 1000 * mean('max_penetration_m'),
@@ -109,6 +135,10 @@ def main(argv=None) -> int:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     ap.add_argument('--skip-quality', action='store_true')
+    ap.add_argument('--skip-timing', action='store_true')
+    ap.add_argument('--checkpoint', default=None, help="pipeline checkpoint ('none': placement)")
+    ap.add_argument('--objects', nargs='+', default=list(EVAL_OBJECTS))
+    ap.add_argument('--dp-guidance', choices=('on', 'off'), default=None)
     ap.add_argument('--out', default=str(ROOT / 'out' / 'bench_refinement.json'))
     args = ap.parse_args(argv)
     if args.threads:
@@ -116,27 +146,47 @@ def main(argv=None) -> int:
     hand = load_hand_model()
     cfg = RefinementConfig()
     load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan')
-    timing = time_refinement(hand, args.sizes, args.repeats, cfg)
-    print(f'## Refinement time (2,048-point object, default config: {cfg.iterations} max iterations, '
-          f'torch threads {torch.get_num_threads()}, load average {load:.1f})\n')
-    print('| candidates | median s | min s | iterations | failed |')
-    print('|---:|---:|---:|---:|---:|')
-    for r in timing:
-        print(f"| {r['candidates']} | {r['median_s']:.3f} | {r['min_s']:.3f} | "
-              f"{r['iterations']:.0f} | {r['failed']} |")
-    out = {'config': cfg.__dict__, 'threads': torch.get_num_threads(), 'load_average': load,
-           'timing': timing}
+    out = {'config': cfg.__dict__, 'threads': torch.get_num_threads(), 'load_average': load}
+    if not args.skip_timing:
+        timing = time_refinement(hand, args.sizes, args.repeats, cfg)
+        load_after = os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan')
+        print(f'## Refinement time (2,048-point object, default config: {cfg.iterations} max '
+              f'iterations, torch threads {torch.get_num_threads()}, load average {load:.1f} '
+              f'before / {load_after:.1f} after)\n')
+        print('| candidates | median s | min s | iterations | failed |')
+        print('|---:|---:|---:|---:|---:|')
+        for r in timing:
+            print(f"| {r['candidates']} | {r['median_s']:.3f} | {r['min_s']:.3f} | "
+                  f"{r['iterations']:.0f} | {r['failed']} |")
+        out['timing'] = timing
     if not args.skip_quality:
-        gen, rows = quality(args.scales, args.num, args.seed)
-        print(f'\n## Metrics before -> after refinement (candidates: {gen}, {args.num} per object)\n')
-        print('| object | scale | pen mm | profile err mm | r err mm | angle deg | contact % | failed % |')
-        print('|---|---:|---:|---:|---:|---:|---:|---:|')
+        dp = None if args.dp_guidance is None else args.dp_guidance == 'on'
+        gen, rows = quality(args.scales, args.num, args.seed, args.checkpoint, args.objects, dp)
+        print(f'\n## Metrics before -> after refinement (candidates: {gen}, {args.num} per object; '
+              f'"true": against the mesh; load average {os.getloadavg()[0]:.1f})\n')
+        print('| object | scale | pen mm (cloud) | true pen mm | true pen>5mm % | true contact<=5mm % '
+              '| profile err mm | r err mm | angle deg | failed % | total s |')
+        print('|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|')
         for r in rows:
             print(f"| {r['object']} | {r['scale']:.1f} | {r['init_pen_mm']:.1f} -> {r['pen_mm']:.1f} | "
+                  f"{r['true_init_pen_mm']:.1f} -> {r['true_pen_mm']:.1f} | "
+                  f"{r['true_init_pen5_pct']:.0f} -> {r['true_pen5_pct']:.0f} | "
+                  f"{r['true_init_contact5_pct']:.0f} -> {r['true_contact5_pct']:.0f} | "
                   f"{r['init_profile_err_mm']:.1f} -> {r['profile_err_mm']:.1f} | "
                   f"{r['init_r_err_mm']:.1f} -> {r['r_err_mm']:.1f} | "
-                  f"{r['init_angle_deg']:.1f} -> {r['angle_deg']:.1f} | {r['contact_pct']:.0f} | "
-                  f"{r['failed_pct']:.0f} |")
+                  f"{r['init_angle_deg']:.1f} -> {r['angle_deg']:.1f} | "
+                  f"{r['failed_pct']:.0f} | {r['total_s']:.2f} |")
+        keys = [k for k in rows[0] if k not in ('object', 'scale')]
+        summ = {k: float(np.mean([r[k] for r in rows])) for k in keys}
+        print(f"| **all** | | {summ['init_pen_mm']:.1f} -> {summ['pen_mm']:.1f} | "
+              f"{summ['true_init_pen_mm']:.1f} -> {summ['true_pen_mm']:.1f} | "
+              f"{summ['true_init_pen5_pct']:.0f} -> {summ['true_pen5_pct']:.0f} | "
+              f"{summ['true_init_contact5_pct']:.0f} -> {summ['true_contact5_pct']:.0f} | "
+              f"{summ['init_profile_err_mm']:.1f} -> {summ['profile_err_mm']:.1f} | "
+              f"{summ['init_r_err_mm']:.1f} -> {summ['r_err_mm']:.1f} | "
+              f"{summ['init_angle_deg']:.1f} -> {summ['angle_deg']:.1f} | "
+              f"{summ['failed_pct']:.0f} | {summ['total_s']:.2f} |")
+        out['quality_mean'] = summ
         out['generator'] = gen
         out['quality'] = rows
     path = Path(args.out)

@@ -136,7 +136,8 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
                           [(np.asarray(m.vertices), np.asarray(m.faces), OBJECT_RGB), hand_mesh])
             titles.append(f'{c.FAMILIES[c.object_family[o]]} / '
                           f'{c.GRASP_TYPES[c.grasp_type[i]]}, r={c.root_distance[i] * 100:.1f} cm')
-        render_grid(rd / 'gallery.png', scenes, titles, cols=6, size=2.4, view=(25.0, -50.0))
+        render_grid(rd / 'gallery.png', scenes, titles, cols=6, size=2.4, view=(25.0, -50.0),
+                    dpi=75)
 
     # markdown
     lines = ['# Training corpus report', '',
@@ -148,6 +149,12 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
              f'- candidates optimised: {man["attempts"]}, acceptance '
              f'**{man["acceptance_rate"]}**',
              f'- build time: {man["build_time_s"]} s, {man["accepted_per_s"]} accepted grasps/s',
+             f'- rebuild (the corpus itself is not committed): `dcgrasp corpus --out data/corpus '
+             f'--preset {man["preset"]["name"]} --seed {man["seed"]} --workers 2 '
+             f'--report docs/corpus`',
+             '- filter: metrics max penetration <= 4 mm (object cloud + object points inside '
+             'the hand), grid-SDF penetration <= 3 mm, enough contact groups within 5 mm, '
+             'joint limits, mean contact normal |n|^2 <= 0.3 for wrap/pinch/tripod/lateral',
              '', '## Acceptance per grasp type', '', '| type | attempts | accepted | rate |',
              '|---|---|---|---|']
     for t, r in man['acceptance_per_type'].items():

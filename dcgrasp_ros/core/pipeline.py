@@ -358,6 +358,7 @@ class GraspPipeline:
         rng = np.random.default_rng(seed)
         if nrm is None:
             nrm = geometry.estimate_normals(pts)
+        fps_ordered = pts.shape[0] > cfg.max_points          # downsample keeps the FPS order
         pts, nrm = geometry.downsample(pts, nrm, cfg.max_points, method='fps',
                                        generator=np.random.default_rng(seed))
         pts = np.asarray(pts, dtype=np.float64)
@@ -407,7 +408,7 @@ class GraspPipeline:
         rcfg = cfg.refinement if _refine_iterations is None else \
             cfg.refinement.replace(iterations=_refine_iterations, min_iterations=0)
         res = refine(hand, trans0, pose0, beta_t, target, r_t, P_t, N_t, config=rcfg,
-                     generator=gen)
+                     generator=gen, points_fps_ordered=fps_ordered)
         t_ref = time.perf_counter()
 
         # ---- metrics

@@ -4,7 +4,7 @@ A candidate ``(gamma_hat, theta_hat)`` (translation, axis-angle pose; shape ``be
 refined against a target Distance Profile ``D_hat (k)`` and a target root distance ``r_hat`` by
 minimising, per candidate and batched over candidates with Adam,
 
-    L_opt = L_ge + w_root L_root + w_reg L_reg + w_col L_col + w_limit L_limit          (Eq. 9)
+    L_opt = w_ge L_ge + w_root L_root + w_reg L_reg + w_col L_col + w_limit L_limit      (Eq. 9)
 
 * ``L_ge`` (Eq. 10-11), the distance-aware grasp energy::
 
@@ -21,29 +21,51 @@ minimising, per candidate and batched over candidates with Adam,
 * ``L_col`` (Eq. 13-14), both directions, penalising only the excess over ``tau_col``::
 
       hand -> object: d_h = <N_obj[nn(h)], h - O[nn(h)]>    for the profile + collision vertices
-      object -> hand: d_o = <N_hand[nn(o)], o - H[nn(o)]>   for the (subsampled) object points
+      object -> hand: d_o = <N_hand[nn(o)], o - H[nn(o)]>   for the object points near the hand
       L_col = sum max(-d_h - tau, 0)^2 + sum max(-d_o - tau, 0)^2
 
+  Robust sign (thin walls, rims, creases): with a sparse cloud, the single nearest object
+  point of a vertex just outside a thin wall or a rim is often a sample of the *other* side,
+  whose normal makes the vertex look deep inside; likewise the nearest of the sparse hand
+  vertices at a crease between fingers has a normal that is only approximate. So each
+  collision distance is the largest of the point-to-plane distances to the ``sign_neighbours``
+  nearest points (object side) / ``hand_sign_neighbours`` nearest hand vertices (hand side):
+  a point counts as inside only when all of its nearest neighbours agree. (For K = 1 this is
+  the paper's plain nearest-point distance; the profile ``D_opt`` always uses K = 1, the
+  definition the target profiles were generated with.) The object -> hand term only uses
+  object points within ``object_hand_radius_m`` of the hand.
 * ``L_limit = hand.joint_limit_violation(pose)`` (sum of squared excess over the anatomical
   limits), because a refined grasp that breaks a finger is not a grasp.
 
-Speed: the object cloud is subsampled to ``max_object_points`` points (uniformly at random,
-from the caller's generator; the full cloud is used for the final penetration check), the
-energy uses only the k profile vertices, and collisions a fixed, farthest-point-sampled subset
-of ``num_collision_vertices`` further hand vertices; only those vertices are skinned inside the
-loop (``_SubsetSkin``: the hand model's kinematics with beta fixed, FK batched per tree
-depth). Nearest neighbours come from scipy k-d trees on CPU (one query for the whole batch,
-``nn_refresh`` sets how often the correspondences are recomputed) and from brute force on
-CUDA. All candidates are optimised in one batch (no Python loop over candidates).
+Speed (CPU: small tensors, so the number of ops per iteration is what costs):
 
-Deep starts: before the loop, candidates deeper than ``tau_col`` are pushed out rigidly along
-the mean object normal at their penetrating vertices (``depenetrate``), so that the optimiser
-does not have to escape by contorting the fingers.
+* the object cloud is subsampled to ``max_object_points`` (farthest-point order of the caller's
+  cloud is kept: a fixed stride; the full cloud is used for the final penetration check);
+* only the k profile vertices and a fixed farthest-point subset of ``num_collision_vertices``
+  further hand vertices are skinned inside the loop (``_SubsetSkin``: the hand model's
+  kinematics with beta fixed, FK batched per tree depth);
+* nearest-neighbour correspondences (k-d trees on CPU, brute force on CUDA) are refreshed only
+  every ``nn_refresh`` steps; in between, the distances are recomputed differentiably from the
+  posed hand against the fixed neighbours (point-to-plane with the neighbour's normal, i.e. the
+  paper's signed distance on the local tangent plane). The root's nearest point is refreshed at
+  every step (one query per candidate);
+* a hand-written batched Adam (no autograd graph outside the energy), step sizes with cosine
+  decay, and early stopping per candidate on a windowed criterion: a candidate is converged
+  when its best L_opt improved by less than ``tol`` (relative) + ``abs_tol`` over the last
+  ``patience`` steps. The batch stops when every candidate is converged.
+
+Deep starts (``depenetrate``): before the loop, a candidate whose vertices are deeper than
+``tau_col`` is translated along the depth-weighted mean object normal at those vertices by the
+measured maximum depth (at most ``max_push_m``), only when those normals agree (the mean normal
+keeps at least half of its length) and only when that lowers L_opt; everything else is left to
+the collision term. (No search for the distance that clears the object: on concave or
+thin-walled shapes such a rigid push-out threw grasps far away.)
 
 Robustness: losses pass through ``nan_to_num``; gradients are sanitised (non-finite entries
 zeroed) and clipped per candidate; the result is the best finite iterate of each candidate
-(lowest ``L_opt``). A candidate whose final maximum penetration (hand vertices into the full
-object cloud) exceeds ``tau_col + fail_margin_m`` is reported ``failed``.
+(lowest ``L_opt``). A candidate whose final maximum penetration (all hand vertices into the
+full object cloud, robust sign as above) exceeds ``tau_col + fail_margin_m`` is reported
+``failed``.
 """
 from __future__ import annotations
 
@@ -55,13 +77,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import geometry
 from .constants import NUM_BETAS, NUM_JOINTS
 from .lbs import pose_features
 from .rotation import axis_angle_to_matrix
 
 __all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
-           'penetration_depth', 'LOSS_NAMES']
+           'penetration_depth', 'robust_signed_distance', 'LOSS_NAMES']
 
 LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'total')
 """Keys of ``RefinementResult.losses`` (each a ``(B,)`` tensor, unweighted terms + total)."""
@@ -73,12 +94,12 @@ class RefinementConfig:
 
     The paper gives delta = 5000; it does not publish the weights, which were chosen here so
     that 1 mm of profile error, 1 mm of root-distance error, ~0.03 rad of local-joint drift and
-    ~0.1 mm of excess penetration cost about the same.
+    ~0.2 mm of excess penetration cost about the same.
     """
 
-    iterations: int = 120
+    iterations: int = 60
     """Maximum Adam steps per call (all candidates stop early once converged)."""
-    lr: float = 1.5e-2
+    lr: float = 2.5e-2
     """Adam step size of the axis-angle pose (rad per step)."""
     translation_lr: float = 2.5e-3
     """Adam step size of the translation (m per step)."""
@@ -86,6 +107,8 @@ class RefinementConfig:
     """Cosine decay of both step sizes down to this fraction at the last iteration."""
     delta: float = 5000.0
     """Fall-off of the distance-aware weights w_i = exp(-delta D_hat_i^2), per m^2 (paper)."""
+    w_ge: float = 1.0
+    """Weight of L_ge (the grasp energy; 1 as in the paper's Eq. 9)."""
     w_root: float = 1.0
     """Weight of L_root (m^2)."""
     w_reg: float = 1e-3
@@ -96,57 +119,86 @@ class RefinementConfig:
     """Weight of the joint-limit violation (rad^2)."""
     tau_col: float = 0.002
     """Penetration tolerance tau_col (m); only depth beyond it is penalised."""
-    tol: float = 1e-3
+    tol: float = 0.01
     """Early stopping: a candidate has converged when its best L_opt improved by less than
-    ``tol`` (relative) + ``abs_tol`` for ``patience`` consecutive steps."""
-    abs_tol: float = 1e-9
-    """Absolute part of the early-stopping threshold (m^2)."""
-    patience: int = 20
-    """Steps without sufficient improvement before a candidate is frozen."""
-    min_iterations: int = 30
+    ``tol`` (relative) + ``abs_tol`` over the last ``patience`` steps."""
+    abs_tol: float = 1e-8
+    """Absolute part of the early-stopping threshold (m^2; 1e-8 = (0.1 mm)^2)."""
+    patience: int = 10
+    """Window (steps) of the early-stopping criterion."""
+    min_iterations: int = 20
     """No candidate stops before this many steps."""
-    max_object_points: int = 512
-    """Object points used inside the loop (random subset of the cloud when larger)."""
+    max_object_points: int = 2048
+    """Object points used inside the loop (a farthest-point subset when the cloud is larger;
+    the k-d tree queries barely depend on it, a denser cloud gives more reliable signs)."""
     num_collision_vertices: int = 256
     """Hand vertices (besides the k profile vertices) used for collisions (FPS subset)."""
-    nn_refresh: int = 1
+    nn_refresh: int = 5
     """Nearest-neighbour correspondences are recomputed every ``nn_refresh`` steps (1: every
     step); the signed distances themselves are recomputed from the posed hand every step."""
+    sign_neighbours: int = 4
+    """Object points whose point-to-plane distances decide a hand vertex's collision depth (the
+    largest counts: inside only when all agree). 1 = the plain nearest point."""
+    hand_sign_neighbours: int = 3
+    """Hand vertices whose point-to-plane distances decide an object point's depth in the
+    object -> hand term (the largest counts)."""
+    object_hand_radius_m: float = 0.02
+    """Object points farther than this from every loop hand vertex are left out of the
+    object -> hand term (they cannot be inside the hand)."""
     depenetrate: bool = True
-    """Before the loop, candidates whose vertices are deeper than tau_col inside the object are
-    translated rigidly out along the depth-weighted mean object normal at those vertices (the
-    smallest of 2, 4, ..., 128 mm that clears them), so a candidate that starts deep inside does
-    not have to escape by contorting its fingers."""
+    """Before the loop, translate deeply penetrating candidates out along the (coherent)
+    depth-weighted mean object normal by the measured depth, when that lowers L_opt."""
+    max_push_m: float = 0.03
+    """Largest translation of the ``depenetrate`` push-out (m)."""
     max_grad_norm: float = 1.0
     """Per-candidate gradient-norm clip (after the non-finite entries are zeroed)."""
     fail_margin_m: float = 1e-3
     """A result is ``failed`` when its max penetration exceeds tau_col + this margin."""
+    cpu_threads: int = 1
+    """Torch intra-op threads while refining on CPU (restored afterwards); 0 = leave torch's
+    setting. The loop's tensors are tiny, so extra threads only add synchronisation, which on
+    busy cores costs several times the work itself."""
 
     def __post_init__(self):
         def check(name, ok, rng):
             if not ok:
                 raise ValueError(f'RefinementConfig.{name}={getattr(self, name)!r} is out of '
                                  f'range; accepted: {rng}')
-        check('iterations', isinstance(self.iterations, int) and 0 <= self.iterations <= 100000,
+
+        def is_int(v):
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        def is_num(v):
+            return isinstance(v, (int, float, np.floating, np.integer)) and \
+                not isinstance(v, bool) and math.isfinite(v)
+        check('iterations', is_int(self.iterations) and 0 <= self.iterations <= 100000,
               'integer in [0, 100000]')
         for name in ('lr', 'translation_lr', 'delta'):
             v = getattr(self, name)
-            check(name, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, '> 0')
-        check('final_lr_fraction', 0.0 < self.final_lr_fraction <= 1.0, '(0, 1]')
-        for name in ('w_root', 'w_reg', 'w_col', 'w_limit', 'tau_col', 'tol', 'abs_tol',
-                     'fail_margin_m'):
+            check(name, is_num(v) and v > 0, '> 0')
+        check('final_lr_fraction', is_num(self.final_lr_fraction)
+              and 0.0 < self.final_lr_fraction <= 1.0, '(0, 1]')
+        for name in ('w_ge', 'w_root', 'w_reg', 'w_col', 'w_limit', 'tau_col', 'tol', 'abs_tol',
+                     'fail_margin_m', 'max_push_m'):
             v = getattr(self, name)
-            check(name, isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, '>= 0')
-        check('patience', isinstance(self.patience, int) and self.patience >= 1, 'integer >= 1')
-        check('min_iterations', isinstance(self.min_iterations, int) and self.min_iterations >= 0,
+            check(name, is_num(v) and v >= 0, '>= 0')
+        check('object_hand_radius_m', is_num(self.object_hand_radius_m)
+              and self.object_hand_radius_m > 0, '> 0')
+        check('patience', is_int(self.patience) and self.patience >= 1, 'integer >= 1')
+        check('min_iterations', is_int(self.min_iterations) and self.min_iterations >= 0,
               'integer >= 0')
-        check('max_object_points', isinstance(self.max_object_points, int)
+        check('max_object_points', is_int(self.max_object_points)
               and self.max_object_points >= 16, 'integer >= 16')
-        check('num_collision_vertices', isinstance(self.num_collision_vertices, int)
+        check('num_collision_vertices', is_int(self.num_collision_vertices)
               and self.num_collision_vertices >= 0, 'integer >= 0')
-        check('nn_refresh', isinstance(self.nn_refresh, int) and self.nn_refresh >= 1,
-              'integer >= 1')
-        check('max_grad_norm', self.max_grad_norm > 0 and math.isfinite(self.max_grad_norm), '> 0')
+        check('nn_refresh', is_int(self.nn_refresh) and self.nn_refresh >= 1, 'integer >= 1')
+        for name in ('sign_neighbours', 'hand_sign_neighbours'):
+            check(name, is_int(getattr(self, name)) and 1 <= getattr(self, name) <= 16,
+                  'integer in [1, 16]')
+        check('cpu_threads', is_int(self.cpu_threads) and 0 <= self.cpu_threads <= 256,
+              'integer in [0, 256]')
+        check('depenetrate', isinstance(self.depenetrate, bool), 'bool')
+        check('max_grad_norm', is_num(self.max_grad_norm) and self.max_grad_norm > 0, '> 0')
 
     def replace(self, **changes) -> 'RefinementConfig':
         """A copy with some fields changed (validated)."""
@@ -166,9 +218,8 @@ class RefinementResult:
 
     ``losses`` and ``initial_losses`` hold the unweighted terms ``ge, root, reg, col, limit``
     and the weighted ``total`` (each ``(B,)``), at the returned and at the caller's candidate
-    (before the push-out of ``RefinementConfig.depenetrate``). Since the initial iterate is a
-    candidate for "best" too, ``losses['total']`` never exceeds the loss at the start of the
-    loop.
+    (before the push-out of ``RefinementConfig.depenetrate``). Since the caller's candidate is
+    a candidate for "best" too, ``losses['total']`` never exceeds ``initial_losses['total']``.
     """
 
     translation: Tensor            # (B, 3) metres
@@ -245,19 +296,126 @@ def _hand_dtype(hand) -> torch.dtype:
     return torch.float32
 
 
+def _plane_distance_all(query: Tensor, points: Tensor, normals: Tensor, idx: Tensor) -> Tensor:
+    """Point-to-plane distances ``<n_j, q - p_j>`` to the neighbours ``idx``.
+
+    query (B, Q, 3), points / normals (P, 3) (shared) or (B, P, 3) (per candidate),
+    idx (B, Q, K) -> (B, Q, K) metres."""
+    B, Q, K = idx.shape
+    if points.dim() == 2:
+        flat = idx.reshape(B, Q * K)
+        p = points[flat].view(B, Q, K, 3)
+        n = normals[flat].view(B, Q, K, 3)
+    else:
+        flat = idx.reshape(B, Q * K, 1).expand(B, Q * K, 3)
+        p = points.gather(1, flat).view(B, Q, K, 3)
+        n = normals.gather(1, flat).view(B, Q, K, 3)
+    return ((query.unsqueeze(2) - p) * n).sum(-1)                      # (B, Q, K)
+
+
+def _plane_distance(query: Tensor, points: Tensor, normals: Tensor, idx: Tensor) -> Tensor:
+    """Largest point-to-plane distance ``max_j <n_j, q - p_j>`` over the neighbours ``idx``
+    (B, Q, K) -> (B, Q) metres (see :func:`_plane_distance_all`)."""
+    sd = _plane_distance_all(query, points, normals, idx)
+    return sd[..., 0] if sd.shape[-1] == 1 else sd.amax(-1)
+
+
+class _NearestNeighbours:
+    """k-nearest-neighbour indices. CPU: scipy k-d trees (a static one on the object; one tree
+    over all candidates' hand vertices, each candidate shifted by its own 100 m offset so that no
+    query can reach another candidate: one call for the batch); CUDA: brute force (cdist)."""
+
+    _OFFSET_M = 100.0
+
+    def __init__(self, points: Tensor):
+        self.points = points                                            # (P, 3)
+        self.cpu = points.device.type == 'cpu'
+        if self.cpu:
+            from scipy.spatial import cKDTree
+            self._kdtree = cKDTree
+            self._np = points.detach().double().numpy()
+            self.tree = cKDTree(self._np)
+
+    def to_object(self, query: Tensor, k: int = 1) -> Tensor:
+        """query (B, Q, 3) -> (B, Q, k) indices of the k nearest object points (nearest first)."""
+        B, Q = query.shape[:2]
+        k = min(int(k), self.points.shape[0])
+        if not self.cpu:
+            d = torch.cdist(query.detach(), self.points.unsqueeze(0).expand(B, -1, -1))
+            return d.topk(k, dim=2, largest=False).indices
+        q = query.detach().double().cpu().numpy().reshape(-1, 3)
+        _, idx = self.tree.query(q, k=k)
+        return torch.from_numpy(np.asarray(idx, np.int64).reshape(B, Q, k)).to(query.device)
+
+    def to_hand(self, verts: Tensor, k: int = 1, radius: float = 0.02
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        """Object points near each candidate's hand and their nearest hand vertices.
+
+        verts (B, M, 3) -> (b (n,), p (n,), idx (n, k)): the pairs (candidate b, object point
+        p) whose nearest hand vertex is within ``radius``, and the k nearest vertex indices of
+        each (into M; neighbours beyond ``radius`` repeat the nearest). Only points inside a
+        candidate's hand bounding box grown by ``radius`` are queried."""
+        B, M = verts.shape[:2]
+        k = min(int(k), M)
+        with torch.no_grad():
+            lo = verts.amin(1) - radius                                  # (B, 3)
+            hi = verts.amax(1) + radius
+            pts = self.points
+            inb = ((pts[None] >= lo[:, None]) & (pts[None] <= hi[:, None])).all(-1)   # (B, P)
+            b, p = torch.nonzero(inb, as_tuple=True)                     # (n0,) each
+            dev = verts.device
+            if b.numel() == 0:
+                e = torch.zeros(0, dtype=torch.long, device=dev)
+                return e, e, torch.zeros(0, k, dtype=torch.long, device=dev)
+            if not self.cpu:
+                d = (pts[p][:, None] - verts[b]).norm(dim=-1)            # (n0, M)
+                val, idx = d.topk(k, dim=1, largest=False)
+                keep = val[:, 0] <= radius
+                idx = torch.where(val <= radius, idx, idx[:, :1])
+                return b[keep], p[keep], idx[keep]
+            off = np.zeros((B, 3))
+            off[:, 0] = np.arange(B) * self._OFFSET_M
+            v = verts.detach().double().cpu().numpy() + off[:, None]     # (B, M, 3)
+            bn, pn = b.cpu().numpy(), p.cpu().numpy()
+            o = self._np[pn] + off[bn]                                   # (n0, 3)
+            dist, idx = self._kdtree(v.reshape(-1, 3)).query(o, k=k, distance_upper_bound=radius)
+            dist = np.asarray(dist).reshape(-1, k)
+            idx = np.asarray(idx, np.int64).reshape(-1, k)
+            keep = np.isfinite(dist[:, 0])
+            idx = np.where(np.isfinite(dist), idx, idx[:, :1])[keep] - (bn[keep] * M)[:, None]
+            keep_t = torch.from_numpy(keep).to(dev)
+            return b[keep_t], p[keep_t], torch.from_numpy(idx).to(dev)
+
+    def root(self, root: Tensor) -> Tensor:
+        """root (B, 3) -> (B,) index of the nearest object point."""
+        if not self.cpu:
+            return torch.cdist(root.detach()[:, None], self.points[None]).argmin(-1)[:, 0]
+        _, idx = self.tree.query(root.detach().double().cpu().numpy(), k=1)
+        return torch.from_numpy(np.asarray(idx, np.int64).reshape(-1)).to(root.device)
+
+
+def robust_signed_distance(query: Tensor, points: Tensor, normals: Tensor, k: int = 4,
+                           _nn: '_NearestNeighbours | None' = None) -> Tensor:
+    """Signed distance of ``query (B, Q, 3)`` to the oriented cloud ``points / normals (P, 3)``
+    with the sign decided by the ``k`` nearest points: ``max_j <n_j, q - p_j>`` (inside only
+    when all k agree; ``k = 1`` is ``geometry.signed_distance``). -> (B, Q) metres, no grad."""
+    with torch.no_grad():
+        nn = _nn if _nn is not None else _NearestNeighbours(points)
+        idx = nn.to_object(query, k)                                     # (B, Q, k)
+        sd = _plane_distance(query, points, normals, idx)
+        return torch.nan_to_num(sd, nan=0.0, posinf=0.0, neginf=0.0)
+
+
 def penetration_depth(vertices: Tensor, points: Tensor, normals: Tensor,
-                      _nn: '_NearestNeighbours | None' = None) -> Tensor:
-    """Deepest hand vertex inside the object: ``max(0, max_v -<n_nn, v - p_nn>)`` with the
-    nearest object point ``p_nn`` (the signed distance of ``geometry.signed_distance``).
+                      _nn: '_NearestNeighbours | None' = None, k: int = 1) -> Tensor:
+    """Deepest hand vertex inside the object: ``max(0, max_v -sd(v))`` with the normal-signed
+    distance to the nearest object point (``k = 1``, ``geometry.signed_distance``) or its robust
+    k-neighbour variant (:func:`robust_signed_distance`).
 
     vertices (B, S, 3), points (P, 3), normals (P, 3) -> (B,) metres.
     """
-    with torch.no_grad():
-        nn = _nn if _nn is not None else _NearestNeighbours(points)
-        idx = nn.to_object(vertices).to(vertices.device)               # (B, S)
-        sd = ((vertices - points[idx]) * normals[idx]).sum(-1)         # (B, S) metres
-        sd = torch.nan_to_num(sd, nan=0.0, posinf=0.0, neginf=0.0)
-        return (-sd).clamp_min(0.0).amax(dim=1)
+    sd = robust_signed_distance(vertices, points, normals, k, _nn)
+    return (-sd).clamp_min(0.0).amax(dim=1)
 
 
 def _levels(parents) -> list[tuple[Tensor, Tensor]]:
@@ -273,16 +431,41 @@ def _levels(parents) -> list[tuple[Tensor, Tensor]]:
     return out
 
 
+_EYE3 = {}
+
+
+def _rodrigues(aa: Tensor) -> Tensor:
+    """Axis-angle (..., 3) -> rotation (..., 3, 3) with few ops (the loop's hot path):
+    ``R = cos(t) I + (sin t / t) [aa]_x + (2 sin^2(t/2) / t^2) aa aa^T``, every factor in a
+    form that stays exact and differentiable at t = 0 (``t = sqrt(|aa|^2 + 1e-12)``).
+    ``rotation.axis_angle_to_matrix`` gives the same matrices (tested)."""
+    th2 = (aa * aa).sum(-1, keepdim=True) + 1e-12                       # (..., 1)
+    th = th2.sqrt()
+    half = 0.5 * th
+    sh = torch.sin(half) / half
+    b = 0.5 * sh * sh                                                   # (1 - cos t) / t^2
+    a = torch.sin(th) / th
+    c = 1.0 - b * th2                                                   # cos t
+    x, y, z = (a * aa).unbind(-1)
+    o = torch.zeros_like(x)
+    K = torch.stack([o, -z, y, z, o, -x, -y, x, o], -1).view(aa.shape[:-1] + (3, 3))
+    key = (aa.dtype, aa.device)
+    if key not in _EYE3:
+        _EYE3[key] = torch.eye(3, dtype=aa.dtype, device=aa.device)
+    return (c.unsqueeze(-1) * _EYE3[key] + K) + (b.unsqueeze(-1) * aa.unsqueeze(-1)) * aa.unsqueeze(-2)
+
+
 class _SubsetSkin:
     """Linear blend skinning of a fixed vertex subset with ``beta`` fixed (the loop's hand).
 
     The same kinematics as ``HandModel.forward`` (MANO: ``pose[:, 0]`` about the rest root
     joint, the same skinning weights and pose blend shapes, translation last), evaluated only
-    for the ``ids`` vertices and with the forward kinematics batched per tree depth (3 steps
-    for MANO instead of 15). Their normals are the rest-pose mesh normals rotated by the
-    blended skinning rotation (the usual LBS normal approximation; exact for rigidly attached
-    vertices), which is all the collision sign test needs. The tests compare both against
-    ``HandModel.forward``.
+    for the ``ids`` vertices, with the forward kinematics of the five 3-joint fingers batched
+    (MANO's tree: joints 1-3, 4-6, 7-9, 10-12, 13-15 are chains hanging off the wrist; other
+    trees fall back to one tree level at a time). Their normals are the rest-pose mesh normals
+    rotated by the blended skinning rotation (the usual LBS normal approximation; exact for
+    rigidly attached vertices), which is all the collision sign test needs. The tests compare
+    both against ``HandModel.forward``.
     """
 
     def __init__(self, hand, shape: Tensor, ids: Tensor):
@@ -302,169 +485,199 @@ class _SubsetSkin:
                 S = hand.num_vertices
                 self.pd = pd.reshape(pd.shape[0], S, 3)[:, ids].reshape(pd.shape[0], -1)
         dev = shape.device
+        self.fingers = tuple(hand.parents) == (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
         self.levels = [(j.to(dev), p.to(dev)) for j, p in _levels(hand.parents)]
-        # bone vectors J_j - J_parent(j) at rest, per level
-        self.bones = [self.j_rest[:, j] - self.j_rest[:, p] for j, p in self.levels]
+        self.j_rest_col = self.j_rest.unsqueeze(-1)                     # (B, 16, 3, 1)
+        if self.fingers:
+            jr = self.j_rest[:, 1:].reshape(B, 5, 3, 3)                 # (B, finger, seg, 3)
+            prev = torch.cat([self.j_rest[:, None, None, 0].expand(B, 5, 1, 3), jr[:, :, :2]], 2)
+            self.bones = (jr - prev).unsqueeze(-1)                      # (B, 5, 3, 3, 1)
+        else:
+            self.bones = [(self.j_rest[:, j] - self.j_rest[:, p]).unsqueeze(-1)
+                          for j, p in self.levels]
+        self.v_col = self.v.unsqueeze(-1)                               # (B, M, 3, 1)
+        self.n_col = self.n.unsqueeze(-1)
 
-    def __call__(self, translation: Tensor, pose: Tensor):
-        B, J = pose.shape[:2]
-        rot = axis_angle_to_matrix(pose)                                # (B, 16, 3, 3)
-        v = self.v
-        if self.pd is not None:
-            v = v + (pose_features(rot) @ self.pd).view(B, -1, 3)      # pose blend shapes
-        Rw = [None] * J
-        # world rotations and posed joints, one tree level at a time
-        R_all = rot.new_empty(B, J, 3, 3)
-        P_all = rot.new_empty(B, J, 3)
-        R_all[:, 0] = rot[:, 0]
-        P_all[:, 0] = self.j_rest[:, 0]
-        R_all = R_all.clone()
-        P_all = P_all.clone()
+    def _fk(self, rot: Tensor) -> tuple[Tensor, Tensor]:
+        """Local rotations (B, 16, 3, 3) -> world rotations (B, 16, 3, 3), joints (B, 16, 3, 1)."""
+        B, J = rot.shape[:2]
+        if self.fingers:
+            R0 = rot[:, :1]                                             # (B, 1, 3, 3)
+            P0 = self.j_rest_col[:, :1]                                 # (B, 1, 3, 1)
+            loc = rot[:, 1:].reshape(B, 5, 3, 3, 3)                     # (B, finger, seg, 3, 3)
+            Rs, Ps = [], []
+            Rp, Pp = R0, P0
+            for seg in range(3):
+                Pp = Pp + Rp @ self.bones[:, :, seg]                     # (B, 5, 3, 1)
+                Rp = Rp @ loc[:, :, seg]                                 # (B, 5, 3, 3)
+                Rs.append(Rp)
+                Ps.append(Pp)
+            R_all = torch.cat([R0, torch.stack(Rs, 2).reshape(B, 15, 3, 3)], 1)
+            P_all = torch.cat([P0, torch.stack(Ps, 2).reshape(B, 15, 3, 1)], 1)
+            return R_all, P_all
+        R_all = torch.cat([rot[:, :1], rot.new_zeros(B, J - 1, 3, 3)], 1)
+        P_all = torch.cat([self.j_rest_col[:, :1], rot.new_zeros(B, J - 1, 3, 1)], 1)
         for (js, ps), bone in zip(self.levels, self.bones):
             Rp = R_all[:, ps]                                           # (B, n, 3, 3)
+            P_all = P_all.index_copy(1, js, P_all[:, ps] + Rp @ bone)
             R_all = R_all.index_copy(1, js, Rp @ rot[:, js])
-            P_all = P_all.index_copy(1, js, P_all[:, ps] + (Rp @ bone[..., None])[..., 0])
-        del Rw
+        return R_all, P_all
+
+    def __call__(self, translation: Tensor, pose: Tensor, normals: bool = True):
+        B, J = pose.shape[:2]
+        rot = _rodrigues(pose)                                          # (B, 16, 3, 3)
+        v_col = self.v_col
+        if self.pd is not None:
+            v_col = (self.v + (pose_features(rot) @ self.pd).view(B, -1, 3)).unsqueeze(-1)
+        R_all, P_all = self._fk(rot)
         # skinning transforms x -> R_j (x - J_j) + P_j, blended per vertex
-        t = P_all - (R_all @ self.j_rest[..., None])[..., 0]            # (B, 16, 3)
-        A = torch.cat([R_all.reshape(B, J, 9), t], dim=-1)              # (B, 16, 12)
-        T = (self.w @ A)                                                # (B, M, 12)
-        R = T[..., :9].reshape(B, -1, 3, 3)                             # (B, M, 3, 3)
-        verts = (R @ v[..., None])[..., 0] + T[..., 9:] + translation[:, None]  # (B, M, 3) m
-        nrm = (R @ self.n[..., None])[..., 0]                           # (B, M, 3)
+        t = P_all - R_all @ self.j_rest_col                             # (B, 16, 3, 1)
+        A = torch.cat([R_all, t], dim=-1).reshape(B, J, 12)             # (B, 16, 12)
+        T = (self.w @ A).view(B, -1, 3, 4)                              # (B, M, 3, 4)
+        verts = (T[..., :3] @ v_col)[..., 0] + T[..., 3] + translation[:, None]  # (B, M, 3) m
+        root = P_all[:, 0, :, 0] + translation                          # (B, 3) wrist
+        if not normals:
+            return verts, None, root
+        nrm = (T[..., :3] @ self.n_col)[..., 0]                         # (B, M, 3)
         nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        root = P_all[:, 0] + translation                                # (B, 3) wrist
         return verts, nrm, root
 
 
-class _NearestNeighbours:
-    """Nearest-neighbour indices for the loop. CPU: scipy k-d trees (a static one on the
-    object; one tree over all candidates' hand vertices, each candidate shifted by its own
-    100 m offset so that no query can reach another candidate, i.e. one call for the batch);
-    CUDA: brute force (``geometry.nearest_neighbor``)."""
-
-    _OFFSET_M = 100.0
-
-    def __init__(self, points: Tensor):
-        self.points = points                                            # (P, 3)
-        self.cpu = points.device.type == 'cpu'
-        if self.cpu:
-            from scipy.spatial import cKDTree
-            self._kdtree = cKDTree
-            self.tree = cKDTree(points.detach().double().numpy())
-
-    def to_object(self, query: Tensor) -> Tensor:
-        """query (B, Q, 3) -> (B, Q) indices of the nearest object point."""
-        B, Q = query.shape[:2]
-        if not self.cpu:
-            return geometry.nearest_neighbor(query.detach(),
-                                             self.points.unsqueeze(0).expand(B, -1, -1))[0]
-        q = query.detach().double().numpy().reshape(-1, 3)
-        _, idx = self.tree.query(q, k=1)
-        return torch.from_numpy(idx.reshape(B, Q).astype(np.int64)).to(query.device)
-
-    def to_hand(self, verts: Tensor) -> Tensor:
-        """verts (B, M, 3) -> (B, P) index of each object point's nearest hand vertex."""
-        B, M = verts.shape[:2]
-        P = self.points.shape[0]
-        if not self.cpu:
-            return geometry.nearest_neighbor(self.points.unsqueeze(0).expand(B, -1, -1),
-                                             verts.detach())[0]
-        off = np.zeros((B, 1, 3))
-        off[:, 0, 0] = np.arange(B) * self._OFFSET_M
-        v = verts.detach().double().numpy() + off                       # (B, M, 3)
-        o = self.points.detach().double().numpy()[None] + off           # (B, P, 3)
-        _, idx = self._kdtree(v.reshape(-1, 3)).query(o.reshape(-1, 3), k=1)
-        idx = idx.reshape(B, P) - (np.arange(B) * M)[:, None]
-        return torch.from_numpy(idx.astype(np.int64)).to(verts.device)
-
-
 class _Energy:
-    """Evaluates the per-candidate terms of L_opt on the subset hand (the loop's objective)."""
+    """Evaluates the per-candidate terms of L_opt on the subset hand (the loop's objective).
+
+    Correspondences (the ``sign_neighbours`` nearest object points of every loop vertex, the
+    ``hand_sign_neighbours`` nearest loop vertices of every object point near the hand) are
+    recomputed by :meth:`refresh`; every call recomputes the distances from the posed hand
+    against them (differentiable). The root's nearest object point is looked up every call."""
 
     def __init__(self, hand, shape, target_profile, target_root, pose_hat, points, normals,
                  config, query_ids):
         self.hand = hand
         self.target = target_profile                              # (B, k) metres
         self.target_root = target_root                            # (B,) metres
-        self.pose_hat = pose_hat                                  # (B, 16, 3) rad
+        self.pose_hat_local = pose_hat[:, 1:]                     # (B, 15, 3) rad
         self.points = points                                      # (P', 3)
         self.normals = normals                                    # (P', 3)
         self.cfg = config
         self.k = target_profile.shape[1]
         self.skin = _SubsetSkin(hand, shape, query_ids)           # profile ids first
         self.nn = _NearestNeighbours(points)
+        self.K = max(1, min(config.sign_neighbours, points.shape[0]))
+        self.Kh = max(1, min(config.hand_sign_neighbours, int(query_ids.numel())))
         w = torch.exp(-config.delta * target_profile ** 2)        # (B, k)
-        self._idx_h = self._idx_o = None
-        self.w = w
-        self.w_norm = w.sum(1) + 1e-9                             # (B,)
+        self.w = w / (w.sum(1, keepdim=True) + 1e-9)              # normalised weights
+        self._idx_h = self._flat_o = self._b_o = self._pts_o = self._idx_r = None
+        self._obj_active = False
 
-    def __call__(self, translation, pose, refresh: bool = True) -> dict:
-        """Per-candidate terms (B,) each. ``refresh``: recompute the nearest-neighbour
-        correspondences (else the previous ones are reused; distances are always recomputed
-        from the current hand)."""
+    def refresh(self, verts: Tensor, vnorm: Tensor) -> None:
+        """New correspondences for the loop vertices ``verts, vnorm (B, Q, 3)``: for each
+        vertex the nearest object point (profile) and, of its K nearest, the one with the
+        largest point-to-plane distance (collision; the robust sign); for each object point
+        near the hand, of its Kh nearest loop vertices the one with the largest distance."""
+        with torch.no_grad():
+            idx_h = self.nn.to_object(verts, self.K)                               # (B, Q, K)
+            B, Q, K = idx_h.shape
+            if K > 1:
+                sd = _plane_distance_all(verts, self.points, self.normals, idx_h)   # (B, Q, K)
+                col = idx_h.gather(2, sd.argmax(2, keepdim=True))[..., 0]           # (B, Q)
+            else:
+                col = idx_h[..., 0]
+            self._idx_h = torch.cat([idx_h[:, :self.k, 0], col], 1)                 # (B, k+Q)
+            ob_b, ob_p, idx_o = self.nn.to_hand(verts, self.Kh, self.cfg.object_hand_radius_m)
+            self._obj_active = ob_b.numel() > 0
+            if self._obj_active:
+                pts_o = self.points[ob_p]                                           # (n, 3)
+                flat = ob_b[:, None] * Q + idx_o                                    # (n, Kh)
+                if flat.shape[1] > 1:
+                    h = verts.reshape(-1, 3)[flat]                                  # (n, Kh, 3)
+                    hn = vnorm.reshape(-1, 3)[flat]
+                    so = ((pts_o[:, None] - h) * hn).sum(-1)                        # (n, Kh)
+                    flat = flat.gather(1, so.argmax(1, keepdim=True))
+                self._flat_o = flat[:, 0]                                           # (n,)
+                self._b_o = ob_b
+                self._pts_o = pts_o
+
+    def __call__(self, translation, pose, refresh: bool = True, terms: bool = True):
+        """Per-candidate terms (B,) each (``terms=False``: only the weighted total (B,), not
+        sanitised). ``refresh``: recompute the correspondences first (else the previous ones
+        are reused; distances are always recomputed)."""
         cfg = self.cfg
-        verts, vnorm, root = self.skin(translation, pose)         # (B, k+M, 3) x2, (B, 3)
-        B = verts.shape[0]
-        pts_b = self.points.unsqueeze(0).expand(B, -1, -1)        # (B, P', 3) view
+        verts, vnorm, root = self.skin(translation, pose)         # (B, Q, 3) x2, (B, 3)
         if refresh or self._idx_h is None:
-            self._idx_h = self.nn.to_object(verts)                 # (B, k+M)
-            self._idx_o = self.nn.to_hand(verts)                   # (B, P')
-        # hand -> object signed distances <n_obj, h - o> (geometry.signed_distance's formula);
-        # the first k are the Distance Profile D_opt
-        p_nn = self.points[self._idx_h]                            # (B, k+M, 3)
-        n_nn = self.normals[self._idx_h]                           # (B, k+M, 3)
-        sd = ((verts - p_nn) * n_nn).sum(-1)                       # (B, k+M) metres
-        d_opt = sd[:, :self.k]                                     # (B, k)
-        l_ge = (self.w * (d_opt - self.target) ** 2).sum(1) / self.w_norm   # (B,)
-        # root distance: wrist to its nearest object point (always refreshed, 1 query)
-        idx_r = self.nn.to_object(root[:, None])                   # (B, 1)
-        diff = root - self.points[idx_r[:, 0]]                     # (B, 3)
-        r_opt = torch.sqrt((diff ** 2).sum(-1) + 1e-12)            # (B,) metres, safe at 0
-        l_root = (r_opt - self.target_root) ** 2
-        l_reg = ((pose[:, 1:] - self.pose_hat[:, 1:]) ** 2).sum((1, 2))     # (B,) rad^2
-        # object -> hand: each object point against its nearest hand vertex, HAND normals
-        bidx = torch.arange(B, device=verts.device)[:, None]
-        h_nn = verts[bidx, self._idx_o]                            # (B, P', 3)
-        hn_nn = vnorm[bidx, self._idx_o]                           # (B, P', 3)
-        so = ((pts_b - h_nn) * hn_nn).sum(-1)                      # (B, P') metres
+            self.refresh(verts, vnorm)
         tau = cfg.tau_col
-        l_col = ((-sd - tau).clamp_min(0.0) ** 2).sum(1) + ((-so - tau).clamp_min(0.0) ** 2).sum(1)
+        k = self.k
+        # hand -> object point-to-plane distances: profile (nearest), collision (robust)
+        p_nn = self.points[self._idx_h]                            # (B, k+Q, 3)
+        n_nn = self.normals[self._idx_h]
+        q = torch.cat([verts[:, :k], verts], 1)                    # (B, k+Q, 3)
+        sd = ((q - p_nn) * n_nn).sum(-1)                           # (B, k+Q) metres
+        d_opt = sd[:, :k]                                          # (B, k) D_opt
+        l_ge = (self.w * (d_opt - self.target) ** 2).sum(1)        # (B,)
+        l_col = ((-sd[:, k:] - tau).clamp_min(0.0) ** 2).sum(1)
+        # object -> hand: object points near the hand against their chosen hand vertex
+        if self._obj_active:
+            h_nn = verts.reshape(-1, 3)[self._flat_o]                 # (n, 3)
+            hn_nn = vnorm.reshape(-1, 3)[self._flat_o]
+            so = ((self._pts_o - h_nn) * hn_nn).sum(-1)                # (n,) metres
+            pen = (-so - tau).clamp_min(0.0) ** 2
+            l_col = l_col.index_add(0, self._b_o, pen)
+        # root distance: wrist to its nearest object point (looked up at every refresh)
+        if refresh or self._idx_r is None:
+            self._idx_r = self.nn.root(root)                       # (B,)
+        diff = root - self.points[self._idx_r]                     # (B, 3)
+        r_opt = torch.sqrt((diff * diff).sum(-1) + 1e-12)          # (B,) metres, safe at 0
+        l_root = (r_opt - self.target_root) ** 2
+        dp = pose[:, 1:] - self.pose_hat_local
+        l_reg = (dp * dp).sum((1, 2))                              # (B,) rad^2
         l_limit = self.hand.joint_limit_violation(pose)           # (B,) rad^2
-        terms = {'ge': l_ge, 'root': l_root, 'reg': l_reg, 'col': l_col, 'limit': l_limit}
-        terms = {n: torch.nan_to_num(v, nan=1e6, posinf=1e6, neginf=1e6) for n, v in terms.items()}
-        terms['total'] = (terms['ge'] + cfg.w_root * terms['root'] + cfg.w_reg * terms['reg']
-                          + cfg.w_col * terms['col'] + cfg.w_limit * terms['limit'])
-        return terms
+        total = (cfg.w_ge * l_ge + cfg.w_root * l_root + cfg.w_reg * l_reg
+                 + cfg.w_col * l_col + cfg.w_limit * l_limit)
+        if not terms:
+            return total                                           # (B,) the loop's objective
+        out = {'ge': l_ge, 'root': l_root, 'reg': l_reg, 'col': l_col, 'limit': l_limit,
+               'total': total}
+        return {n: torch.nan_to_num(v, nan=1e6, posinf=1e6, neginf=1e6) for n, v in out.items()}
 
 
-def _depenetrate(energy: '_Energy', translation: Tensor, pose: Tensor, tau: float) -> Tensor:
-    """Rigid push-out of deeply penetrating candidates (see ``RefinementConfig.depenetrate``).
-    translation (B, 3), pose (B, 16, 3) -> new translation (B, 3)."""
+def _push_out(energy: '_Energy', translation: Tensor, pose: Tensor, total0: Tensor) -> Tensor:
+    """The ``depenetrate`` step (see ``RefinementConfig``). Requires ``energy`` refreshed at
+    ``(translation, pose)``; ``total0 (B,)`` its L_opt there. -> translation (B, 3)."""
+    cfg = energy.cfg
     with torch.no_grad():
-        verts, _, _ = energy.skin(translation, pose)                   # (B, Q, 3)
-        B, Q = verts.shape[:2]
-        pts, nrm = energy.points, energy.normals
-        idx = energy.nn.to_object(verts)                               # (B, Q)
-        sd = ((verts - pts[idx]) * nrm[idx]).sum(-1)                   # (B, Q) metres
-        depth = (-sd - tau).clamp_min(0.0)
-        need = depth.amax(1) > 0                                       # (B,)
+        verts, _, _ = energy.skin(translation, pose, normals=False)    # (B, Q, 3)
+        idx = energy._idx_h[:, energy.k:]                              # (B, Q) robust choice
+        n_nn = energy.normals[idx]                                     # (B, Q, 3)
+        sd = ((verts - energy.points[idx]) * n_nn).sum(-1)             # (B, Q)
+        depth = (-sd - cfg.tau_col).clamp_min(0.0)
+        need = depth.amax(1) > 0
         if not bool(need.any()):
             return translation
-        u = (depth[..., None] * nrm[idx]).sum(1)                        # (B, 3)
-        fallback = verts.mean(1) - pts.mean(0)                          # away from the centre
-        u = torch.where(u.norm(dim=1, keepdim=True) > 1e-12, u, fallback)
+        u = (depth[..., None] * n_nn).sum(1)                            # (B, 3)
+        coherence = u.norm(dim=1) / depth.sum(1).clamp_min(1e-12)       # (B,) in [0, 1]
         u = u / u.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        shifts = 0.002 * 2.0 ** torch.arange(7, dtype=verts.dtype, device=verts.device)  # (7,)
-        moved = verts[:, None] + shifts[None, :, None, None] * u[:, None, None]  # (B, 7, Q, 3)
-        moved = moved.reshape(B * 7, Q, 3)
-        idx2 = energy.nn.to_object(moved)                              # (B*7, Q)
-        sd2 = ((moved - pts[idx2]) * nrm[idx2]).sum(-1).reshape(B, 7, Q)
-        clear = (-sd2 - tau).clamp_min(0.0).amax(2) <= 0               # (B, 7)
-        first = torch.where(clear.any(1), clear.float().argmax(1),
-                            torch.full((B,), 6, dtype=torch.long, device=verts.device))
-        shift = torch.where(need, shifts[first], torch.zeros_like(shifts[first]))  # (B,)
-        return translation + shift[:, None] * u
+        shift = (depth.amax(1) + cfg.tau_col).clamp(max=cfg.max_push_m)   # (B,)
+        ok = need & (coherence > 0.5)
+        if not bool(ok.any()):
+            return translation
+        moved = translation + torch.where(ok, shift, torch.zeros_like(shift))[:, None] * u
+        trial = energy(moved, pose, refresh=True)['total']
+        accept = ok & (trial < total0)
+        return torch.where(accept[:, None], moved, translation)
+
+
+def _subsample(points: Tensor, normals: Tensor, num: int, ordered: bool,
+               generator: torch.Generator | None) -> tuple[Tensor, Tensor]:
+    P = points.shape[0]
+    if P <= num:
+        return points, normals
+    if ordered:                                    # farthest-point order: the prefix is FPS
+        return points[:num], normals[:num]
+    from .geometry import farthest_point_indices
+    idx = farthest_point_indices(points.detach().double().cpu().numpy(), num, generator)
+    idx = torch.as_tensor(idx, dtype=torch.long, device=points.device)
+    return points[idx], normals[idx]
 
 
 # --------------------------------------------------------------------------------------------
@@ -472,18 +685,36 @@ def _depenetrate(energy: '_Energy', translation: Tensor, pose: Tensor, tau: floa
 
 def refine(hand, translation, pose, shape, target_profile, target_root_distance, points, normals,
            config: RefinementConfig = RefinementConfig(),
-           generator: torch.Generator | None = None) -> RefinementResult:
+           generator: torch.Generator | None = None, *,
+           points_fps_ordered: bool = False) -> RefinementResult:
     """Refine candidates against a target Distance Profile and root distance (Sec. 3.3).
 
     hand: a ``HandModel``; translation (B, 3) m; pose (B, 16, 3) axis-angle rad; shape (B, 10);
     target_profile (B, k) m, k = len(hand.profile_vertex_ids); target_root_distance (B,) m;
     points (P, 3) m and normals (P, 3) unit, the object cloud in the hand's frame.
-    ``generator`` (CPU ``torch.Generator``) draws the object subsample; ``None`` uses a fixed
-    seed, so the result is deterministic either way. Runs on the hand model's device/dtype.
-    Returns a ``RefinementResult`` (tensors on that device).
+    The loop uses ``max_object_points`` of the points: a farthest-point subset (its start
+    index drawn from ``generator``, a CPU ``torch.Generator``; ``None``: index 0), or, with
+    ``points_fps_ordered=True`` (the cloud is already in farthest-point order, as
+    ``geometry.downsample`` returns it), simply the first ones. Deterministic for a given
+    generator state. Runs on the hand model's device/dtype; returns a ``RefinementResult``.
     """
     if not isinstance(config, RefinementConfig):
         raise ValueError(f'config must be a RefinementConfig, got {type(config).__name__}')
+    threads = torch.get_num_threads()
+    limit = config.cpu_threads > 0 and hand.faces.device.type == 'cpu' \
+        and threads != config.cpu_threads
+    if limit:
+        torch.set_num_threads(config.cpu_threads)
+    try:
+        return _refine(hand, translation, pose, shape, target_profile, target_root_distance,
+                       points, normals, config, generator, points_fps_ordered)
+    finally:
+        if limit:
+            torch.set_num_threads(threads)
+
+
+def _refine(hand, translation, pose, shape, target_profile, target_root_distance, points,
+            normals, config, generator, points_fps_ordered) -> RefinementResult:
     if generator is not None and not isinstance(generator, torch.Generator):
         raise ValueError(f'generator must be a torch.Generator or None, got '
                          f'{type(generator).__name__}')
@@ -529,98 +760,113 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     normals = normals / normals.norm(dim=1, keepdim=True).clamp_min(1e-12)
 
     cfg = config
-    # subsampled object cloud for the loop (full cloud for the final penetration check)
-    P = points.shape[0]
-    if P > cfg.max_object_points:
-        gen = generator if generator is not None else torch.Generator().manual_seed(0)
-        idx = torch.randperm(P, generator=gen)[:cfg.max_object_points].to(device)
-        pts_sub, nrm_sub = points[idx], normals[idx]
-    else:
-        pts_sub, nrm_sub = points, normals
+    pts_sub, nrm_sub = _subsample(points, normals, cfg.max_object_points, points_fps_ordered,
+                                  generator)
     coll = collision_vertex_ids(hand, cfg.num_collision_vertices)
     query_ids = torch.cat([hand.profile_vertex_ids.to(device), coll])      # (k + M,)
 
-    pose_hat = pose.detach().clone()
-    energy = _Energy(hand, shape, target_profile, target_root, pose_hat, pts_sub, nrm_sub, cfg,
+    translation = translation.detach()
+    pose = pose.detach()
+    energy = _Energy(hand, shape, target_profile, target_root, pose, pts_sub, nrm_sub, cfg,
                      query_ids)
 
     with torch.no_grad():
-        initial_losses = {n: v.detach().clone()
-                          for n, v in energy(translation, pose).items() if n in LOSS_NAMES}
-    t_start = translation.detach()
-    if cfg.depenetrate:
-        t_start = _depenetrate(energy, t_start, pose.detach(), cfg.tau_col)
-    t_var = t_start.clone().requires_grad_(True)                # (B, 3) metres
-    p_var = pose.detach().clone().requires_grad_(True)          # (B, 16, 3) rad
-    opt = torch.optim.Adam([{'params': [t_var], 'lr': cfg.translation_lr},
-                            {'params': [p_var], 'lr': cfg.lr}])
-    base_lrs = [cfg.translation_lr, cfg.lr]
+        initial = energy(translation, pose, refresh=True)
+        initial_losses = {n: initial[n].detach().clone() for n in LOSS_NAMES}
+        t_cur = translation
+        if cfg.depenetrate and cfg.iterations > 0:
+            t_cur = _push_out(energy, translation, pose, initial_losses['total'])
+    x_cur = torch.cat([t_cur, pose.reshape(B, -1)], 1)            # (B, 3 + 48) packed
+    lr_vec = torch.full_like(x_cur[0], cfg.lr)
+    lr_vec[:3] = cfg.translation_lr                               # (51,) per-dimension step
 
-    best_loss = torch.full((B,), math.inf, dtype=dtype, device=device)
-    best_t = t_start.clone()
-    best_p = pose.detach().clone()
-    stall = torch.zeros(B, dtype=torch.long, device=device)
+    best_loss = initial_losses['total'].clone()
+    best_x = torch.cat([translation, pose.reshape(B, -1)], 1)
     active = torch.ones(B, dtype=torch.bool, device=device)
     converged = torch.zeros(B, dtype=torch.bool, device=device)
     steps = torch.zeros(B, dtype=torch.long, device=device)
+    history = []                                                  # best_loss per step
+    m = torch.zeros_like(x_cur)
+    v = torch.zeros_like(x_cur)
+    beta1, beta2, eps = 0.9, 0.999, 1e-10
     n_iter = cfg.iterations
     it = 0
     for it in range(n_iter + 1):
-        terms = energy(t_var, p_var, refresh=(it % cfg.nn_refresh == 0))
-        total = terms['total']                                    # (B,)
+        last = it == n_iter
+        refresh = it % cfg.nn_refresh == 0
+        with torch.enable_grad():
+            xv = x_cur.detach().requires_grad_(not last)
+            total = energy(xv[:, :3], xv[:, 3:].view(B, NUM_JOINTS, 3), refresh=refresh,
+                           terms=False)                           # (B,)
+            if not last:
+                (g,) = torch.autograd.grad(total.sum(), (xv,))     # (B, 51)
         with torch.no_grad():
             cur = total.detach()
-            finite = torch.isfinite(cur) & torch.isfinite(t_var).all(1) \
-                & torch.isfinite(p_var).flatten(1).all(1)
-            thresh = best_loss - (cfg.tol * best_loss.abs() + cfg.abs_tol)
-            improved = finite & active & (cur < best_loss)
-            significant = improved & (cur < thresh)
+            improved = active & torch.isfinite(cur) & (cur < best_loss)
             best_loss = torch.where(improved, cur, best_loss)
-            best_t[improved] = t_var.detach()[improved]
-            best_p[improved] = p_var.detach()[improved]
-            stall = torch.where(significant | ~active, torch.zeros_like(stall), stall + 1)
-            newly = active & (stall >= cfg.patience) & (it >= cfg.min_iterations)
-            converged |= newly
+            best_x = torch.where(improved[:, None], x_cur, best_x)
+            history.append(best_loss)
+            if it >= cfg.patience:
+                old = history[it - cfg.patience]
+                flat = (old - best_loss) <= cfg.tol * old.abs() + cfg.abs_tol
+                newly = active & flat & (it >= cfg.min_iterations)
+                converged |= newly
+                active &= ~newly
             steps = torch.where(active, torch.full_like(steps, it), steps)
-            active &= ~newly
-        if it == n_iter or not bool(active.any()):
-            break
-        # cosine step-size decay
-        frac = it / max(n_iter - 1, 1)
-        scale = cfg.final_lr_fraction + (1 - cfg.final_lr_fraction) * 0.5 * (1 + math.cos(math.pi * frac))
-        for group, base in zip(opt.param_groups, base_lrs):
-            group['lr'] = base * scale
-        opt.zero_grad(set_to_none=False)
-        (total * active.to(dtype)).sum().backward()
-        with torch.no_grad():
-            for v in (t_var, p_var):
-                v.grad.nan_to_num_(nan=0.0, posinf=0.0, neginf=0.0)
-            gnorm = torch.sqrt((t_var.grad ** 2).sum(1) + (p_var.grad ** 2).sum((1, 2)))  # (B,)
-            clip = (cfg.max_grad_norm / (gnorm + 1e-12)).clamp(max=1.0)
-            t_var.grad.mul_(clip[:, None])
-            p_var.grad.mul_(clip[:, None, None])
-            frozen_t = t_var.detach()[~active].clone()
-            frozen_p = p_var.detach()[~active].clone()
-        opt.step()
-        with torch.no_grad():
-            # frozen (converged) candidates do not move; a non-finite step falls back to best
-            t_var[~active] = frozen_t
-            p_var[~active] = frozen_p
-            bad = ~(torch.isfinite(t_var).all(1) & torch.isfinite(p_var).flatten(1).all(1))
-            if bool(bad.any()):
-                t_var[bad] = best_t[bad]
-                p_var[bad] = best_p[bad]
+            if last or not bool(active.any()):
+                break
+            # Adam step (per candidate gradient clip; frozen candidates do not move)
+            g = torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
+            clip = (cfg.max_grad_norm / (g.norm(dim=1, keepdim=True) + 1e-30)).clamp(max=1.0)
+            g = g * clip
+            m.mul_(beta1).add_(g, alpha=1 - beta1)
+            v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+            frac = it / max(n_iter - 1, 1)
+            scale = cfg.final_lr_fraction + (1 - cfg.final_lr_fraction) * 0.5 * (
+                1 + math.cos(math.pi * frac))
+            bc1 = 1 - beta1 ** (it + 1)
+            bc2 = math.sqrt(1 - beta2 ** (it + 1))
+            step = m / (v.sqrt() / bc2 + eps) * (lr_vec * (scale / bc1))
+            x_cur = x_cur - step * active[:, None].to(dtype)
+            if not bool(torch.isfinite(cur).all()):
+                bad = ~torch.isfinite(x_cur).all(1) | ~torch.isfinite(cur)
+                x_cur = torch.where(bad[:, None], best_x, x_cur)
 
+    best_t = best_x[:, :3].contiguous()
+    best_p = best_x[:, 3:].reshape(B, NUM_JOINTS, 3).contiguous()
     with torch.no_grad():
-        final = energy(best_t, best_p)
+        final = energy(best_t, best_p, refresh=True)
+        # fresh correspondences: never return something worse than the caller's candidate
+        worse = final['total'] > initial_losses['total']
+        if bool(worse.any()):
+            best_t = torch.where(worse[:, None], translation, best_t)
+            best_p = torch.where(worse[:, None, None], pose, best_p)
+            final = {n: torch.where(worse, initial_losses[n], final[n]) for n in LOSS_NAMES}
         losses = {n: final[n].detach() for n in LOSS_NAMES}
         full_nn = _NearestNeighbours(points)                             # full cloud
-        verts = hand(best_t, best_p, shape).vertices                     # (B, S, 3) full mesh
-        max_pen = penetration_depth(verts, points, normals, full_nn)
-        initial_pen = penetration_depth(hand(translation, pose, shape).vertices, points,
-                                        normals, full_nn)
+        verts = hand(torch.cat([best_t, translation]), torch.cat([best_p, pose]),
+                     torch.cat([shape, shape])).vertices                 # (2B, S, 3) full mesh
+        pen = _max_penetration(verts, points, normals, full_nn, cfg.sign_neighbours)
+        max_pen, initial_pen = pen[:B], pen[B:]
         failed = (max_pen > cfg.tau_col + cfg.fail_margin_m) | ~torch.isfinite(losses['total'])
     return RefinementResult(
         translation=best_t, pose=best_p, losses=losses, iterations=it, converged=converged,
         failed=failed, max_penetration_m=max_pen, initial_losses=initial_losses,
         initial_max_penetration_m=initial_pen, steps=steps)
+
+
+def _max_penetration(verts: Tensor, points: Tensor, normals: Tensor, nn: _NearestNeighbours,
+                     k: int) -> Tensor:
+    """``penetration_depth`` restricted to the vertices inside the object's bounding box (the
+    others cannot be inside): (B, S, 3) -> (B,)."""
+    lo = points.min(0).values
+    hi = points.max(0).values
+    inside = ((verts >= lo) & (verts <= hi)).all(-1)                     # (B, S)
+    out = torch.zeros(verts.shape[0], dtype=verts.dtype, device=verts.device)
+    if not bool(inside.any()):
+        return out
+    b, s = torch.nonzero(inside, as_tuple=True)
+    q = verts[b, s][None]                                                # (1, n, 3)
+    sd = robust_signed_distance(q, points, normals, k, nn)[0]            # (n,)
+    depth = (-sd).clamp_min(0.0)
+    return out.scatter_reduce(0, b, depth, reduce='amax', include_self=True)
