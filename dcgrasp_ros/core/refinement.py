@@ -84,6 +84,8 @@ from .rotation import axis_angle_to_matrix
 __all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
            'penetration_depth', 'robust_signed_distance', 'LOSS_NAMES']
 
+import os as _os
+_DEBUG = bool(_os.environ.get("DCG_DEBUG"))
 LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'total')
 """Keys of ``RefinementResult.losses`` (each a ``(B,)`` tensor, unweighted terms + total)."""
 
@@ -99,10 +101,13 @@ class RefinementConfig:
 
     iterations: int = 60
     """Maximum Adam steps per call (all candidates stop early once converged)."""
-    lr: float = 2.5e-2
-    """Adam step size of the axis-angle pose (rad per step)."""
-    translation_lr: float = 2.5e-3
-    """Adam step size of the translation (m per step)."""
+    lr: float = 2e-2
+    """Step size of the global orientation ``pose[:, 0]`` (rad per step, norm of the step)."""
+    translation_lr: float = 2e-3
+    """Step size of the translation (m per step, norm of the step)."""
+    joint_lr: float = 4e-2
+    """Step size of the 15 local joint rotations together (rad per step, norm of the 45-vector
+    step; a single joint gets at most this)."""
     final_lr_fraction: float = 0.1
     """Cosine decay of both step sizes down to this fraction at the last iteration."""
     delta: float = 5000.0
@@ -173,7 +178,7 @@ class RefinementConfig:
                 not isinstance(v, bool) and math.isfinite(v)
         check('iterations', is_int(self.iterations) and 0 <= self.iterations <= 100000,
               'integer in [0, 100000]')
-        for name in ('lr', 'translation_lr', 'delta'):
+        for name in ('lr', 'translation_lr', 'joint_lr', 'delta'):
             v = getattr(self, name)
             check(name, is_num(v) and v > 0, '> 0')
         check('final_lr_fraction', is_num(self.final_lr_fraction)
@@ -777,8 +782,8 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
         if cfg.depenetrate and cfg.iterations > 0:
             t_cur = _push_out(energy, translation, pose, initial_losses['total'])
     x_cur = torch.cat([t_cur, pose.reshape(B, -1)], 1)            # (B, 3 + 48) packed
-    lr_vec = torch.full_like(x_cur[0], cfg.lr)
-    lr_vec[:3] = cfg.translation_lr                               # (51,) per-dimension step
+    # parameter groups: translation, global orientation, local joints (one step norm each)
+    groups = ((0, 3, cfg.translation_lr), (3, 6, cfg.lr), (6, 3 + 3 * NUM_JOINTS, cfg.joint_lr))
 
     best_loss = initial_losses['total'].clone()
     best_x = torch.cat([translation, pose.reshape(B, -1)], 1)
@@ -787,8 +792,8 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
     steps = torch.zeros(B, dtype=torch.long, device=device)
     history = []                                                  # best_loss per step
     m = torch.zeros_like(x_cur)
-    v = torch.zeros_like(x_cur)
-    beta1, beta2, eps = 0.9, 0.999, 1e-10
+    v = x_cur.new_zeros(B, len(groups))                           # per candidate and group
+    beta1, beta2, eps = 0.9, 0.99, 1e-30
     n_iter = cfg.iterations
     it = 0
     for it in range(n_iter + 1):
@@ -802,6 +807,7 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
                 (g,) = torch.autograd.grad(total.sum(), (xv,))     # (B, 51)
         with torch.no_grad():
             cur = total.detach()
+            if _DEBUG: print(it, cur[:2].tolist(), x_cur[:2, :3].tolist())
             improved = active & torch.isfinite(cur) & (cur < best_loss)
             best_loss = torch.where(improved, cur, best_loss)
             best_x = torch.where(improved[:, None], x_cur, best_x)
@@ -815,19 +821,26 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
             steps = torch.where(active, torch.full_like(steps, it), steps)
             if last or not bool(active.any()):
                 break
-            # Adam step (per candidate gradient clip; frozen candidates do not move)
+            # Adam with one second moment per candidate and parameter group: the step follows
+            # the (momentum-averaged) gradient direction within a group, with a step norm of
+            # about that group's step size. (Per-dimension Adam moves every joint by the full
+            # step from the first iteration on, whatever its gradient, which throws fingers
+            # into the object.) Frozen (converged) candidates do not move.
             g = torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
-            clip = (cfg.max_grad_norm / (g.norm(dim=1, keepdim=True) + 1e-30)).clamp(max=1.0)
-            g = g * clip
             m.mul_(beta1).add_(g, alpha=1 - beta1)
-            v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+            sq = torch.stack([(g[:, a:b] * g[:, a:b]).sum(1) for a, b, _ in groups], 1)  # (B, 3)
+            v.mul_(beta2).add_(sq, alpha=1 - beta2)
             frac = it / max(n_iter - 1, 1)
             scale = cfg.final_lr_fraction + (1 - cfg.final_lr_fraction) * 0.5 * (
                 1 + math.cos(math.pi * frac))
             bc1 = 1 - beta1 ** (it + 1)
             bc2 = math.sqrt(1 - beta2 ** (it + 1))
-            step = m / (v.sqrt() / bc2 + eps) * (lr_vec * (scale / bc1))
-            x_cur = x_cur - step * active[:, None].to(dtype)
+            denom = v.sqrt() / bc2 + eps                                   # (B, 3)
+            lr_g = torch.tensor([lr for _, _, lr in groups], dtype=dtype, device=device)
+            fac = (scale / bc1) * lr_g / denom * active[:, None].to(dtype)   # (B, 3)
+            fac = torch.where(v > 0, fac, torch.zeros_like(fac))
+            x_cur = torch.cat([x_cur[:, a:b] - m[:, a:b] * fac[:, i:i + 1]
+                               for i, (a, b, _) in enumerate(groups)], 1)
             if not bool(torch.isfinite(cur).all()):
                 bad = ~torch.isfinite(x_cur).all(1) | ~torch.isfinite(cur)
                 x_cur = torch.where(bad[:, None], best_x, x_cur)
