@@ -41,14 +41,23 @@ dcgrasp:
     # DDIM eta (0 = deterministic). Range [0.0, 1.0].
     eta: 0.0
     # Classifier-free guidance scale lambda_shape (paper Eq. 8). Range [0.0, 50.0].
-    guidance_shape: 1.5
+    guidance_shape: 1.0
     # Classifier-free guidance scale lambda_pose (paper Eq. 8). Range [0.0, 50.0].
     guidance_pose: 2.0
-    # Distance-Profile guidance during denoising.
+    # Distance-Profile guidance during denoising (see ``GraspPipeline._sample``).
     dp_guidance: true
+    # Step size of the Distance-Profile guidance on the normalised x0 prediction.
+    dp_guidance_scale: 0.05
+    # Distance-Profile guidance only on DDIM steps whose timestep lies in this last fraction
+    # of the noise schedule (the late, low-noise steps).
+    dp_guidance_fraction: 0.3
     # Object points the model and refinement see (farthest point sampling). Range [32,
     # 100000].
     max_points: 2048
+    # Torch intra-op threads during a request on CPU (restored afterwards; 0 = leave torch's
+    # setting). The request's tensors are small: on a busy 2-core CPU extra threads cost more
+    # in synchronisation than they save.
+    cpu_threads: 1
     # Refinement-only path: target profile = max(placed profile - offset, 0). Range [0.0,
     # 0.1].
     placement_contact_offset_m: 0.01
@@ -57,44 +66,71 @@ dcgrasp:
     placement_finger_flex: 0.25
     # --- Nested configs (e.g. core.refinement.RefinementConfig, paper Sec. 3.3)
     refinement:
-      # Maximum Adam steps per call (all candidates stop early once converged). Range [0,
-      # 100000].
-      iterations: 120
-      # Adam step size of the axis-angle pose (rad per step).
-      lr: 0.015
-      # Adam step size of the translation (m per step).
-      translation_lr: 0.0025
-      # Cosine decay of both step sizes down to this fraction at the last iteration.
+      # Maximum optimiser steps per call (the batch stops early once every candidate has
+      # converged). Range [0, 100000].
+      iterations: 30
+      # Step size of the global orientation ``pose[:, 0]`` (rad per step, norm of the step).
+      lr: 0.02
+      # Step size of the translation (m per step, norm of the step).
+      translation_lr: 0.002
+      # Step size of the 15 local joint rotations together (rad per step, norm of the
+      # 45-vector step; a single joint gets at most this).
+      joint_lr: 0.04
+      # Cosine decay of the three step sizes down to this fraction at the last iteration.
       final_lr_fraction: 0.1
       # Fall-off of the distance-aware weights w_i = exp(-delta D_hat_i^2), per m^2 (paper).
       delta: 5000.0
+      # Weight of L_ge (the grasp energy; 1 as in the paper's Eq. 9).
+      w_ge: 1.0
       # Weight of L_root (m^2).
       w_root: 1.0
       # Weight of L_reg (rad^2).
       w_reg: 0.001
       # Weight of L_col (sum of squared excess depths, m^2).
-      w_col: 1.0
+      w_col: 20.0
       # Weight of the joint-limit violation (rad^2).
       w_limit: 0.1
+      # Clamp the local joints into the anatomical limits (in the hand's joint frames, where
+      # ``joint_limit_violation`` measures them) at the start and after every step, so that
+      # the refined hand never breaks a finger and the limit penalty never floods the step
+      # with a large, soon stale gradient.
+      project_limits: true
+      # First-moment decay of the optimiser (Adam's beta1).
+      momentum: 0.7
       # Penetration tolerance tau_col (m); only depth beyond it is penalised.
       tau_col: 0.002
       # Early stopping: a candidate has converged when its best L_opt improved by less than
-      # ``tol`` (relative) + ``abs_tol`` for ``patience`` consecutive steps.
-      tol: 0.001
-      # Absolute part of the early-stopping threshold (m^2).
-      abs_tol: 1.0e-09
-      # Steps without sufficient improvement before a candidate is frozen.
-      patience: 12
+      # ``tol`` (relative) + ``abs_tol`` over the last ``patience`` steps.
+      tol: 0.005
+      # Absolute part of the early-stopping threshold (m^2; 1e-8 = (0.1 mm)^2).
+      abs_tol: 1.0e-08
+      # Window (steps) of the early-stopping criterion.
+      patience: 8
       # No candidate stops before this many steps.
       min_iterations: 20
-      # Object points used inside the loop (random subset of the cloud when larger).
-      max_object_points: 512
+      # Object points used inside the loop (a farthest-point subset when the cloud is larger;
+      # the k-d tree queries barely depend on it, a denser cloud gives more reliable signs).
+      max_object_points: 2048
       # Hand vertices (besides the k profile vertices) used for collisions (FPS subset).
       num_collision_vertices: 256
       # Nearest-neighbour correspondences are recomputed every ``nn_refresh`` steps (1: every
       # step); the signed distances themselves are recomputed from the posed hand every step.
-      nn_refresh: 1
-      # Per-candidate gradient-norm clip (after the non-finite entries are zeroed).
-      max_grad_norm: 1.0
+      nn_refresh: 6
+      # Object points whose point-to-plane distances decide a hand vertex's collision depth
+      # (the largest counts: inside only when all agree). 1 = the plain nearest point.
+      sign_neighbours: 4
+      # Object -> hand term: only object points among the ``sign_neighbours`` nearest of some
+      # loop vertex and within this distance of it (the others cannot be inside the hand).
+      object_hand_radius_m: 0.02
+      # Before the loop, translate deeply penetrating candidates out along the (roughly
+      # coherent) depth-weighted mean object normal by half or all of the measured depth, when
+      # that lowers L_opt (see the module docstring).
+      depenetrate: true
+      # Largest translation of the ``depenetrate`` push-out (m).
+      max_push_m: 0.04
       # A result is ``failed`` when its max penetration exceeds tau_col + this margin.
       fail_margin_m: 0.001
+      # Torch intra-op threads while refining on CPU (restored afterwards); 0 = leave torch's
+      # setting. The loop's tensors are tiny, so extra threads only add synchronisation, which
+      # on busy cores costs several times the work itself.
+      cpu_threads: 1

@@ -126,6 +126,24 @@ def quality(scales, num: int, seed: int, checkpoint=None, objects=EVAL_OBJECTS,
     return pipe.generator_name, rows
 
 
+def e2e_timing(checkpoint, repeats: int, num: int = 8) -> list[dict]:
+    """End-to-end ``GraspPipeline.generate`` (8 grasps, 2,048-point can, defaults), DP guidance
+    off and on: median seconds per stage after one warm-up request."""
+    rows = []
+    pts, nrm = object_cloud('can', 1.0)
+    for dp in (False, True):
+        pipe = GraspPipeline(PipelineConfig(checkpoint=checkpoint, dp_guidance=dp))
+        req = GraspRequest(direction=(1.0, 0.0, 0.0), root_distance=0.08, num_samples=num, seed=0)
+        pipe.generate(pts, nrm, req)
+        runs = [pipe.generate(pts, nrm, GraspRequest(direction=(1.0, 0.0, 0.0), root_distance=0.08,
+                                                     num_samples=num, seed=k)).timings
+                for k in range(repeats)]
+        row = {'generator': pipe.generator_name, 'dp_guidance': dp}
+        row.update({k: statistics.median(r[k] for r in runs) for k in runs[0]})
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--repeats', type=int, default=5)
@@ -136,6 +154,7 @@ def main(argv=None) -> int:
     ap.add_argument('--threads', type=int, default=None, help='torch intra-op threads')
     ap.add_argument('--skip-quality', action='store_true')
     ap.add_argument('--skip-timing', action='store_true')
+    ap.add_argument('--e2e', action='store_true', help='also time GraspPipeline.generate end to end')
     ap.add_argument('--checkpoint', default=None, help="pipeline checkpoint ('none': placement)")
     ap.add_argument('--objects', nargs='+', default=list(EVAL_OBJECTS))
     ap.add_argument('--dp-guidance', choices=('on', 'off'), default=None)
@@ -159,6 +178,17 @@ def main(argv=None) -> int:
             print(f"| {r['candidates']} | {r['median_s']:.3f} | {r['min_s']:.3f} | "
                   f"{r['iterations']:.0f} | {r['failed']} |")
         out['timing'] = timing
+    if args.e2e:
+        rows = e2e_timing(args.checkpoint, args.repeats)
+        print(f'\n## End-to-end request (8 grasps, 2,048-point can; median of {args.repeats}; '
+              f'load average {os.getloadavg()[0]:.1f})\n')
+        print('| candidates | DP guidance | preprocess s | sampling s | refinement s | metrics s | total s |')
+        print('|---|---|---:|---:|---:|---:|---:|')
+        for r in rows:
+            print(f"| {r['generator']} | {'on' if r['dp_guidance'] else 'off'} | {r['preprocess_s']:.3f} | "
+                  f"{r['sampling_s']:.3f} | {r['refinement_s']:.3f} | {r['metrics_s']:.3f} | "
+                  f"{r['total_s']:.3f} |")
+        out['e2e'] = rows
     if not args.skip_quality:
         dp = None if args.dp_guidance is None else args.dp_guidance == 'on'
         gen, rows = quality(args.scales, args.num, args.seed, args.checkpoint, args.objects, dp)

@@ -138,3 +138,30 @@ def test_diffusion_path(tiny_checkpoint):
                                                num_samples=2, seed=0))
     assert res.generator == 'diffusion'
     assert np.isfinite(res.hand_vertices).all() and np.isfinite(res.init_hand_vertices).all()
+
+
+def test_diffusion_path_dp_guidance_switch(tiny_checkpoint):
+    """DP guidance on (late steps only) and off both give finite grasps; on changes the
+    candidates; the torch thread setting is restored after a request."""
+    pts, nrm = sphere()
+    req = GraspRequest(direction=(1, 0, 0), root_distance=0.08, num_samples=2, seed=0)
+    out = {}
+    for dp in (False, True):
+        pipe = GraspPipeline(PipelineConfig(checkpoint=str(tiny_checkpoint), refinement=FAST,
+                                            max_points=512, ddim_steps=4, dp_guidance=dp,
+                                            dp_guidance_fraction=1.0, dp_guidance_scale=0.5))
+        before = torch.get_num_threads()
+        out[dp] = pipe.generate(pts, nrm, req)
+        assert torch.get_num_threads() == before
+        assert np.isfinite(out[dp].init_hand_vertices).all()
+        assert np.isfinite(out[dp].distance_profile).all()
+        assert (out[dp].distance_profile >= 0).all()
+    assert not (np.allclose(out[False].init_hand_vertices, out[True].init_hand_vertices)
+                and np.allclose(out[False].distance_profile, out[True].distance_profile))
+
+
+def test_dp_guidance_config_validation():
+    with pytest.raises(ValueError, match='dp_guidance_fraction'):
+        PipelineConfig(dp_guidance_fraction=1.5)
+    with pytest.raises(ValueError, match='cpu_threads'):
+        PipelineConfig(cpu_threads=-1)

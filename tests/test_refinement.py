@@ -14,7 +14,8 @@ from dcgrasp_ros.core import geometry
 from dcgrasp_ros.core.hand_model import load_hand_model
 from dcgrasp_ros.core.placement import palm_normal, place_hand
 from dcgrasp_ros.core.refinement import (LOSS_NAMES, RefinementConfig, _Energy, _SubsetSkin,
-                                         collision_vertex_ids, penetration_depth, refine)
+                                         collision_vertex_ids, penetration_depth, refine,
+                                         robust_signed_distance)
 
 RADIUS = 0.04
 FAR = 1.0   # a target profile this far gives w_i = exp(-5000) = 0: L_ge switched off
@@ -63,7 +64,7 @@ def good(hand, sphere):
         prof0 = geometry.distance_profile(hand(t0, p0, beta).vertices, hand.profile_vertex_ids,
                                           pts, nrm)
     target = (prof0 - 0.01).clamp_min(0.0)
-    res = refine(hand, t0, p0, beta, target, r, pts, nrm)
+    res = refine(hand, t0, p0, beta, target, r, pts, nrm, RefinementConfig(iterations=80))
     with torch.no_grad():
         out = hand(res.translation, res.pose, beta)
         prof = geometry.distance_profile(out.vertices, hand.profile_vertex_ids, pts, nrm)
@@ -177,7 +178,7 @@ def test_only_col_removes_penetration(hand, sphere, good):
     t, p, beta, prof, rd = good
     with torch.no_grad():
         n_palm = palm_normal(hand(t, p, beta).joints)
-    t2 = t + 0.015 * n_palm
+    t2 = t + 0.022 * n_palm
     pen0 = penetration_depth(hand(t2, p, beta).vertices, pts, nrm)
     cfg = only('col', depenetrate=False)            # the loss term alone, no rigid push-out
     res = refine(hand, t2, p, beta, torch.full_like(prof, FAR), rd, pts, nrm, cfg)
@@ -291,3 +292,74 @@ def test_input_validation(hand, sphere, good):
         RefinementConfig(iterations=-1)
     with pytest.raises(ValueError, match='tau_col'):
         RefinementConfig(tau_col=-0.001)
+
+
+def test_rodrigues_matches_axis_angle_to_matrix():
+    from dcgrasp_ros.core.refinement import _rodrigues
+    from dcgrasp_ros.core.rotation import axis_angle_to_matrix
+    g = torch.Generator().manual_seed(3)
+    aa = torch.randn(64, 3, generator=g) * 1.5
+    aa[0] = 0.0
+    aa[1] = 1e-6
+    assert torch.allclose(_rodrigues(aa), axis_angle_to_matrix(aa), atol=2e-6)
+    x = torch.zeros(2, 3, requires_grad=True)
+    _rodrigues(x).sum().backward()
+    assert bool(torch.isfinite(x.grad).all())
+
+
+def thin_plate(spacing=0.01, thickness=0.003, half=0.05):
+    """Two faces of a thin plate (z = 0 facing -z, z = thickness facing +z), each sampled on a
+    grid, the top grid offset by half a spacing: a sparse cloud of a thin wall."""
+    g = torch.arange(-half, half + 1e-9, spacing)
+    xx, yy = torch.meshgrid(g, g, indexing='ij')
+    bottom = torch.stack([xx.reshape(-1), yy.reshape(-1), torch.zeros(xx.numel())], 1)
+    top = bottom + torch.tensor([spacing / 2, spacing / 2, thickness])
+    pts = torch.cat([bottom, top])
+    nrm = torch.cat([torch.tensor([[0.0, 0.0, -1.0]]).expand_as(bottom),
+                     torch.tensor([[0.0, 0.0, 1.0]]).expand_as(top)])
+    return pts, nrm
+
+
+def test_robust_sign_on_a_thin_wall():
+    """Just above the top face, over a gap of its sparse grid, the single nearest sample is on
+    the bottom face: its normal says 'deep inside'. The k-neighbour rule says outside; a point
+    really inside the wall stays inside."""
+    pts, nrm = thin_plate()
+    outside = torch.tensor([[[0.0, 0.0, 0.005]]])          # 2 mm above the top face
+    inside = torch.tensor([[[0.005, 0.005, 0.0015]]])      # in the middle of the wall
+    assert float(robust_signed_distance(outside, pts, nrm, k=1)) < -0.004
+    assert float(robust_signed_distance(outside, pts, nrm, k=4)) > 0.0
+    assert float(robust_signed_distance(inside, pts, nrm, k=4)) < 0.0
+    assert float(penetration_depth(outside, pts, nrm, k=4)) == 0.0
+
+
+def test_no_far_push_out_on_a_thin_wall(hand):
+    """A hand resting on a sparse thin plate is not thrown away (the old rigid push-out did)."""
+    pts, nrm = thin_plate(half=0.12)
+    d = torch.tensor([[1.0, 0.0, 0.0]])
+    beta = torch.zeros(1, 10)
+    r = torch.tensor([0.06])
+    t0, p0 = place_hand(hand, d, r, beta, pts + torch.tensor([0.0, 0.0, 0.0]), nrm)
+    with torch.no_grad():
+        prof = geometry.distance_profile(hand(t0, p0, beta).vertices, hand.profile_vertex_ids,
+                                         pts, nrm)
+    res = refine(hand, t0, p0, beta, (prof - 0.01).clamp_min(0.0), r, pts, nrm)
+    assert float((res.translation - t0).norm()) < 0.02
+    assert float(min_distance(hand, res.translation, res.pose, beta, pts)) < 0.01
+
+
+def test_new_config_fields_validated():
+    for kw in (dict(sign_neighbours=0), dict(nn_refresh=0), dict(joint_lr=0.0),
+               dict(momentum=1.0), dict(cpu_threads=-1), dict(object_hand_radius_m=0.0),
+               dict(w_ge=-1.0), dict(depenetrate='yes')):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            RefinementConfig(**kw)
+    assert RefinementConfig().replace(w_ge=0.5).w_ge == 0.5
+
+
+def test_thread_setting_restored(hand, sphere, good):
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    before = torch.get_num_threads()
+    refine(hand, t, p, beta, prof, rd, pts, nrm, RefinementConfig(iterations=2, cpu_threads=2))
+    assert torch.get_num_threads() == before

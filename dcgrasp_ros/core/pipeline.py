@@ -52,6 +52,10 @@ SAMPLED_ROOT_DISTANCE_RANGE = (0.05, 0.11)
 MAX_ABS_BETA = 5.0
 """Accepted |beta_i| of a requested shape (a missing shape is drawn from N(0, I), clipped)."""
 MAX_SAMPLES = 64
+_DP_POINTS = 512
+"""Object points the Distance-Profile guidance energy measures against (an even stride)."""
+_DP_ENERGY_UNIT_M2 = 0.005 ** 2
+"""The Distance-Profile guidance energy is expressed in units of (5 mm)^2."""
 CONTACT_THRESHOLD_M = 0.01
 """A grasp is in contact when a hand vertex lies within 1 cm of the object (paper F-Con)."""
 METRIC_KEYS = ('max_penetration_m', 'in_contact', 'contact_ratio', 'root_distance_m',
@@ -61,7 +65,8 @@ METRIC_KEYS = ('max_penetration_m', 'in_contact', 'contact_ratio', 'root_distanc
 """Per-grasp metrics in ``GraspResult.metrics`` (floats / bools):
 
 * ``max_penetration_m``: deepest hand vertex inside the object (normal-signed distance to the
-  nearest object point, paper Sec. 3.1), >= 0;
+  nearest object points, paper Sec. 3.1, with the refinement's robust sign: inside only when
+  the ``refinement.sign_neighbours`` nearest points agree, see ``refinement``), >= 0;
 * ``in_contact``: some hand vertex within 1 cm of the surface; ``contact_ratio``: share of
   the hand vertices within 1 cm (V-Con);
 * ``root_distance_m`` achieved r; ``root_distance_error_m`` = |r - r_requested|;
@@ -175,11 +180,20 @@ class PipelineConfig:
     guidance_pose: float = 2.0
     """Classifier-free guidance scale lambda_pose (paper Eq. 8)."""
     dp_guidance: bool = True
-    """Distance-Profile guidance during denoising."""
+    """Distance-Profile guidance during denoising (see ``GraspPipeline._sample``)."""
+    dp_guidance_scale: float = 0.05
+    """Step size of the Distance-Profile guidance on the normalised x0 prediction."""
+    dp_guidance_fraction: float = 0.3
+    """Distance-Profile guidance only on DDIM steps whose timestep lies in this last fraction
+    of the noise schedule (the late, low-noise steps)."""
     refinement: RefinementConfig = field(default_factory=RefinementConfig)
     """Grasp energy-based refinement (paper Sec. 3.3)."""
     max_points: int = 2048
     """Object points the model and refinement see (farthest point sampling)."""
+    cpu_threads: int = 1
+    """Torch intra-op threads during a request on CPU (restored afterwards; 0 = leave torch's
+    setting). The request's tensors are small: on a busy 2-core CPU extra threads cost more in
+    synchronisation than they save."""
     placement_contact_offset_m: float = 0.01
     """Refinement-only path: target profile = max(placed profile - offset, 0)."""
     placement_finger_flex: float = 0.25
@@ -199,11 +213,15 @@ class PipelineConfig:
                 or not 1 <= self.ddim_steps <= 1000:
             raise ValueError(f'ddim_steps={self.ddim_steps!r}; accepted: integer in [1, 1000]')
         for name, lo, hi in (('eta', 0.0, 1.0), ('guidance_shape', 0.0, 50.0),
+                             ('dp_guidance_scale', 0.0, 100.0), ('dp_guidance_fraction', 0.0, 1.0),
                              ('guidance_pose', 0.0, 50.0), ('placement_contact_offset_m', 0.0, 0.1),
                              ('placement_finger_flex', 0.0, 1.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ValueError(f'{name}={v!r}; accepted: number in [{lo}, {hi}]')
+        if isinstance(self.cpu_threads, bool) or not isinstance(self.cpu_threads, int) \
+                or not 0 <= self.cpu_threads <= 256:
+            raise ValueError(f'cpu_threads={self.cpu_threads!r}; accepted: integer in [0, 256]')
         if not isinstance(self.dp_guidance, bool):
             raise ValueError(f'dp_guidance must be a bool, got {self.dp_guidance!r}')
         if not isinstance(self.refinement, RefinementConfig):
@@ -343,6 +361,18 @@ class GraspPipeline:
     def generate(self, points, normals, request: GraspRequest, *,
                  _refine_iterations: int | None = None) -> GraspResult:
         """Grasps for ``points (P, 3)`` (+ ``normals (P, 3)`` or None) and ``request``."""
+        threads = torch.get_num_threads()
+        n = self.config.cpu_threads
+        limit = n > 0 and self.device.type == 'cpu' and n != threads
+        if limit:
+            torch.set_num_threads(n)
+        try:
+            return self._generate(points, normals, request, _refine_iterations)
+        finally:
+            if limit:
+                torch.set_num_threads(threads)
+
+    def _generate(self, points, normals, request, _refine_iterations) -> GraspResult:
         t_start = time.perf_counter()
         if not isinstance(request, GraspRequest):
             raise ValueError(f'request must be a GraspRequest, got {type(request).__name__}')
@@ -413,10 +443,18 @@ class GraspPipeline:
 
         # ---- metrics
         with torch.no_grad():
-            init = hand(trans0, pose0, beta_t)
-            final = hand(res.translation, res.pose, beta_t)
-            m_init = self._metrics(init, target, d_t, r_t, P_t, N_t)
-            m_final = self._metrics(final, target, d_t, r_t, P_t, N_t)
+            both = hand(torch.cat([res.translation, trans0]), torch.cat([res.pose, pose0]),
+                        torch.cat([beta_t, beta_t]))
+            m_both = self._metrics(both, torch.cat([target, target]), torch.cat([d_t, d_t]),
+                                   torch.cat([r_t, r_t]), P_t, N_t,
+                                   torch.cat([res.max_penetration_m,
+                                              res.initial_max_penetration_m]))
+            m_final = {k: v[:N] for k, v in m_both.items()}
+            m_init = {k: v[N:] for k, v in m_both.items()}
+            final = type(both)(vertices=both.vertices[:N], normals=both.normals[:N],
+                               joints=both.joints[:N], keypoints=both.keypoints[:N])
+            init = type(both)(vertices=both.vertices[N:], normals=both.normals[N:],
+                              joints=both.joints[N:], keypoints=both.keypoints[N:])
         metrics = []
         for i in range(N):
             m = {k: v[i] for k, v in m_final.items()}
@@ -471,37 +509,60 @@ class GraspPipeline:
 
         BPS of the centred cloud with the checkpoint's basis; conditions: rest-pose vertices
         of the requested shape, direction and root distance; 3-branch guidance and DDIM with
-        the config's settings; Distance-Profile guidance (when enabled) with the energy
-        ``guidance.profile_consistency_energy`` between the predicted profile and the one the
-        predicted pose has on the object, plus its penetration. A Baseline checkpoint (no
-        profile) gets the placement path's target: its candidate's own profile pulled to
-        contact."""
-        from .guidance import profile_consistency_energy
-        from .rotation import rot6d_to_axis_angle
+        the config's settings. Distance-Profile guidance (``dp_guidance``): on the DDIM steps
+        whose timestep is in the last ``dp_guidance_fraction`` of the schedule (the late,
+        low-noise ones, where the predicted pose is already a hand near the object), one
+        gradient step of ``dp_guidance_scale`` on the predicted x0 of the energy
+        ``guidance.profile_consistency_energy``: the hand posed from the predicted (gamma,
+        theta) -- only its k profile vertices, skinned with the refinement's subset LBS, from
+        the 6D rotations directly -- gives the profile it really has on the object (signed
+        distance to the nearest of at most ``_DP_POINTS`` object points, brute force), which
+        is compared with the predicted profile, plus the penetration depth of those vertices
+        (energy in units of (5 mm)^2, so that the guidance's clipped gradient step is
+        ``dp_guidance_scale`` standard deviations of the x0 normalisation).
+        A Baseline checkpoint (no profile) gets the penetration term only, and as refinement
+        target the placement path's: its candidate's own profile pulled to contact."""
+        from .guidance import DPGuidanceConfig, profile_consistency_energy
+        from .refinement import _SubsetSkin
+        from .rotation import rot6d_to_matrix
         cfg, hand, s = self.config, self.hand, self.sampler
         bps = self._bps.encode(P_t.detach().float().cpu()).to(s.device)       # (1, 4096)
         with torch.no_grad():
             rest = hand.rest_vertices(beta_t)                                  # (N, S, 3)
-        dp_pts = P_t[::max(1, P_t.shape[0] // 512)]
-        dp_nrm = N_t[::max(1, N_t.shape[0] // 512)]
+        dp_fn = dp_cfg = None
+        if cfg.dp_guidance and cfg.dp_guidance_scale > 0:
+            stride = max(1, P_t.shape[0] // _DP_POINTS)
+            dp_pts = P_t[::stride].contiguous()                                # (P', 3)
+            dp_nrm = N_t[::stride].contiguous()
+            skin = _SubsetSkin(hand, beta_t, hand.profile_vertex_ids)
 
-        def dp_fn(profile, translation, rot6d):
-            pose = rot6d_to_axis_angle(rot6d.to(hand.dtype))
-            verts = hand(translation.to(hand.dtype), pose, beta_t).vertices    # (N, S, 3)
-            measured, _ = geometry.signed_distance(verts[:, hand.profile_vertex_ids],
-                                                   dp_pts, dp_nrm)             # (N, k)
-            pen = (-measured).clamp_min(0.0).sum(1)
-            if profile is None:
-                return 10.0 * pen
-            return profile_consistency_energy(profile, measured, penetration=pen)
-
+            def dp_fn(profile, translation, rot6d):
+                rot = rot6d_to_matrix(rot6d.to(hand.dtype))                    # (N, 16, 3, 3)
+                verts, _, _ = skin.from_rotations(translation.to(hand.dtype), rot,
+                                                  normals=False)               # (N, k, 3)
+                with torch.no_grad():
+                    nn = torch.cdist(verts, dp_pts[None].expand(verts.shape[0], -1, -1)
+                                     ).argmin(-1)                               # (N, k)
+                measured = ((verts - dp_pts[nn]) * dp_nrm[nn]).sum(-1)         # (N, k) m
+                pen = (-measured).clamp_min(0.0).sum(1)                        # (N,)
+                if profile is None:
+                    e = 10.0 * pen
+                else:
+                    e = profile_consistency_energy(profile.to(hand.dtype), measured,
+                                                   penetration=pen)
+                # in units of (5 mm)^2: the guidance clips the gradient on the normalised x0
+                # to norm 1, so a raw m^2 energy would move it by nothing at all
+                return (e / _DP_ENERGY_UNIT_M2).to(rot6d.dtype)
+            T = s.num_train_timesteps
+            dp_cfg = DPGuidanceConfig(scale=float(cfg.dp_guidance_scale), num_steps=1,
+                                      max_timestep=int(cfg.dp_guidance_fraction * (T - 1)))
         out = s.sample(bps, rest, d_t, r_t, ddim_steps=cfg.ddim_steps, eta=cfg.eta,
                        guidance_shape=cfg.guidance_shape, guidance_pose=cfg.guidance_pose,
-                       generator=gen, dp_guidance_fn=dp_fn if cfg.dp_guidance else None)
+                       generator=gen, dp_guidance_fn=dp_fn, dp_guidance=dp_cfg)
         trans = out['translation'].to(hand.dtype)
         pose = out['pose'].to(hand.dtype)
         if out['distance_profile'] is not None:
-            target = out['distance_profile'].to(hand.dtype)
+            target = out['distance_profile'].to(hand.dtype).clamp_min(0.0)
         else:
             with torch.no_grad():
                 verts = hand(trans, pose, beta_t).vertices
@@ -509,7 +570,9 @@ class GraspPipeline:
             target = (prof - cfg.placement_contact_offset_m).clamp_min(0.0)
         return trans, pose, target
 
-    def _metrics(self, out, target, d_t, r_t, P_t, N_t) -> dict:
+    def _metrics(self, out, target, d_t, r_t, P_t, N_t, penetration) -> dict:
+        """Per-grasp metrics of ``out`` (one k-d tree query for all vertices); the penetration
+        is the refinement's (full hand mesh into the full cloud, robust sign)."""
         hand = self.hand
         from scipy.spatial import cKDTree
         V = out.vertices                                                 # (N, S, 3)
@@ -518,7 +581,7 @@ class GraspPipeline:
         idx = torch.as_tensor(idx_np.reshape(V.shape[:2]), device=V.device)
         dist = torch.as_tensor(dist_np.reshape(V.shape[:2]), dtype=V.dtype, device=V.device)
         sd = ((V - P_t[idx]) * N_t[idx]).sum(-1)      # (N, S) geometry.signed_distance's formula
-        pen = (-sd).clamp_min(0).amax(1)
+        pen = penetration.to(V.dtype)
         contact = dist <= CONTACT_THRESHOLD_M
         r_ach = geometry.root_distance(out.joints[:, 0], P_t)
         dirs = hand_direction(out.vertices, hand)

@@ -29,11 +29,14 @@ minimising, per candidate and batched over candidates with Adam,
   whose normal makes the vertex look deep inside; likewise the nearest of the sparse hand
   vertices at a crease between fingers has a normal that is only approximate. So each
   collision distance is the largest of the point-to-plane distances to the ``sign_neighbours``
-  nearest points (object side) / ``hand_sign_neighbours`` nearest hand vertices (hand side):
-  a point counts as inside only when all of its nearest neighbours agree. (For K = 1 this is
-  the paper's plain nearest-point distance; the profile ``D_opt`` always uses K = 1, the
-  definition the target profiles were generated with.) The object -> hand term only uses
-  object points within ``object_hand_radius_m`` of the hand.
+  nearest object points (object side) / the 3 nearest loop hand vertices (hand side): a point
+  counts as inside only when all of its nearest neighbours agree. (For K = 1 this is the
+  paper's plain nearest-point distance; the profile ``D_opt`` always uses K = 1, the
+  definition the target profiles were generated with.) The object -> hand term only uses the
+  object points that are among the K nearest of some loop vertex within
+  ``object_hand_radius_m`` (the others cannot be inside the hand); their nearest hand
+  vertices are searched among the candidate's own loop vertices (a false "nearest" vertex,
+  e.g. on the far side of a finger, was the main source of false collisions).
 * ``L_limit = hand.joint_limit_violation(pose)`` (sum of squared excess over the anatomical
   limits), because a refined grasp that breaks a finger is not a grasp.
 
@@ -49,21 +52,32 @@ Speed (CPU: small tensors, so the number of ops per iteration is what costs):
   posed hand against the fixed neighbours (point-to-plane with the neighbour's normal, i.e. the
   paper's signed distance on the local tangent plane). The root's nearest point is refreshed at
   every step (one query per candidate);
-* a hand-written batched Adam (no autograd graph outside the energy), step sizes with cosine
-  decay, and early stopping per candidate on a windowed criterion: a candidate is converged
-  when its best L_opt improved by less than ``tol`` (relative) + ``abs_tol`` over the last
-  ``patience`` steps. The batch stops when every candidate is converged.
+* a hand-written batched Adam-type optimiser over the packed (translation, pose) vector, with
+  one second moment per candidate and parameter group (translation, global orientation,
+  local joints), so that each step follows the momentum-averaged gradient direction with a
+  step norm of about ``translation_lr`` / ``lr`` / ``joint_lr`` (per-dimension Adam moves every
+  joint by the full step from the first iteration on and throws fingers into the object);
+  cosine decay of the step sizes, halved-ish after a step that raised L_opt ("bold driver");
+  local joints projected into the anatomical limits after every step (``project_limits``);
+  early stopping per candidate on a windowed criterion: converged when the best L_opt improved
+  by less than ``tol`` (relative) + ``abs_tol`` over the last ``patience`` steps. The batch
+  stops when every candidate is converged;
+* torch runs with ``cpu_threads`` intra-op threads during the call (1 by default: on busy
+  cores, 2 threads made the same loop several times slower).
 
 Deep starts (``depenetrate``): before the loop, a candidate whose vertices are deeper than
-``tau_col`` is translated along the depth-weighted mean object normal at those vertices by the
-measured maximum depth (at most ``max_push_m``), only when those normals agree (the mean normal
-keeps at least half of its length) and only when that lowers L_opt; everything else is left to
-the collision term. (No search for the distance that clears the object: on concave or
+``tau_col`` is tried translated by 0.5, 1 and 1.5 times the measured maximum depth (at most
+``max_push_m``) along the depth-weighted mean object normal at those vertices (when those
+normals roughly agree: the mean keeps a quarter of its length) and back along its approach
+(out of the palm side, for a hand wrapped around a handle or reaching into a hole); the trial
+with the lowest L_opt is kept if it is lower than the start's (so a push that throws the hand
+away from its target profile is not taken). Everything else is left to the collision term. (No search for the distance that clears the object: on concave or
 thin-walled shapes such a rigid push-out threw grasps far away.)
 
-Robustness: losses pass through ``nan_to_num``; gradients are sanitised (non-finite entries
-zeroed) and clipped per candidate; the result is the best finite iterate of each candidate
-(lowest ``L_opt``). A candidate whose final maximum penetration (all hand vertices into the
+Robustness: gradients are sanitised (non-finite entries zeroed; the group-normalised step
+makes clipping unnecessary); the result is the best finite iterate of each candidate (lowest
+``L_opt``), and the caller's candidate itself when the final L_opt, with fresh
+correspondences, is not lower. A candidate whose final maximum penetration (all hand vertices into the
 full object cloud, robust sign as above) exceeds ``tau_col + fail_margin_m`` is reported
 ``failed``.
 """
@@ -84,8 +98,6 @@ from .rotation import axis_angle_to_matrix
 __all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
            'penetration_depth', 'robust_signed_distance', 'LOSS_NAMES']
 
-import os as _os
-_DEBUG = bool(_os.environ.get("DCG_DEBUG"))
 LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'total')
 """Keys of ``RefinementResult.losses`` (each a ``(B,)`` tensor, unweighted terms + total)."""
 
@@ -99,8 +111,9 @@ class RefinementConfig:
     ~0.2 mm of excess penetration cost about the same.
     """
 
-    iterations: int = 60
-    """Maximum Adam steps per call (all candidates stop early once converged)."""
+    iterations: int = 30
+    """Maximum optimiser steps per call (the batch stops early once every candidate has
+    converged)."""
     lr: float = 2e-2
     """Step size of the global orientation ``pose[:, 0]`` (rad per step, norm of the step)."""
     translation_lr: float = 2e-3
@@ -109,7 +122,7 @@ class RefinementConfig:
     """Step size of the 15 local joint rotations together (rad per step, norm of the 45-vector
     step; a single joint gets at most this)."""
     final_lr_fraction: float = 0.1
-    """Cosine decay of both step sizes down to this fraction at the last iteration."""
+    """Cosine decay of the three step sizes down to this fraction at the last iteration."""
     delta: float = 5000.0
     """Fall-off of the distance-aware weights w_i = exp(-delta D_hat_i^2), per m^2 (paper)."""
     w_ge: float = 1.0
@@ -122,14 +135,21 @@ class RefinementConfig:
     """Weight of L_col (sum of squared excess depths, m^2)."""
     w_limit: float = 0.1
     """Weight of the joint-limit violation (rad^2)."""
+    project_limits: bool = True
+    """Clamp the local joints into the anatomical limits (in the hand's joint frames, where
+    ``joint_limit_violation`` measures them) at the start and after every step, so that the
+    refined hand never breaks a finger and the limit penalty never floods the step with a
+    large, soon stale gradient."""
+    momentum: float = 0.7
+    """First-moment decay of the optimiser (Adam's beta1)."""
     tau_col: float = 0.002
     """Penetration tolerance tau_col (m); only depth beyond it is penalised."""
-    tol: float = 0.01
+    tol: float = 0.005
     """Early stopping: a candidate has converged when its best L_opt improved by less than
     ``tol`` (relative) + ``abs_tol`` over the last ``patience`` steps."""
     abs_tol: float = 1e-8
     """Absolute part of the early-stopping threshold (m^2; 1e-8 = (0.1 mm)^2)."""
-    patience: int = 10
+    patience: int = 8
     """Window (steps) of the early-stopping criterion."""
     min_iterations: int = 20
     """No candidate stops before this many steps."""
@@ -138,25 +158,21 @@ class RefinementConfig:
     the k-d tree queries barely depend on it, a denser cloud gives more reliable signs)."""
     num_collision_vertices: int = 256
     """Hand vertices (besides the k profile vertices) used for collisions (FPS subset)."""
-    nn_refresh: int = 5
+    nn_refresh: int = 6
     """Nearest-neighbour correspondences are recomputed every ``nn_refresh`` steps (1: every
     step); the signed distances themselves are recomputed from the posed hand every step."""
     sign_neighbours: int = 4
     """Object points whose point-to-plane distances decide a hand vertex's collision depth (the
     largest counts: inside only when all agree). 1 = the plain nearest point."""
-    hand_sign_neighbours: int = 3
-    """Hand vertices whose point-to-plane distances decide an object point's depth in the
-    object -> hand term (the largest counts)."""
     object_hand_radius_m: float = 0.02
-    """Object points farther than this from every loop hand vertex are left out of the
-    object -> hand term (they cannot be inside the hand)."""
+    """Object -> hand term: only object points among the ``sign_neighbours`` nearest of some
+    loop vertex and within this distance of it (the others cannot be inside the hand)."""
     depenetrate: bool = True
-    """Before the loop, translate deeply penetrating candidates out along the (coherent)
-    depth-weighted mean object normal by the measured depth, when that lowers L_opt."""
-    max_push_m: float = 0.03
+    """Before the loop, translate deeply penetrating candidates out along the (roughly
+    coherent) depth-weighted mean object normal by half or all of the measured depth, when that
+    lowers L_opt (see the module docstring)."""
+    max_push_m: float = 0.04
     """Largest translation of the ``depenetrate`` push-out (m)."""
-    max_grad_norm: float = 1.0
-    """Per-candidate gradient-norm clip (after the non-finite entries are zeroed)."""
     fail_margin_m: float = 1e-3
     """A result is ``failed`` when its max penetration exceeds tau_col + this margin."""
     cpu_threads: int = 1
@@ -197,13 +213,14 @@ class RefinementConfig:
         check('num_collision_vertices', is_int(self.num_collision_vertices)
               and self.num_collision_vertices >= 0, 'integer >= 0')
         check('nn_refresh', is_int(self.nn_refresh) and self.nn_refresh >= 1, 'integer >= 1')
-        for name in ('sign_neighbours', 'hand_sign_neighbours'):
+        for name in ('sign_neighbours',):
             check(name, is_int(getattr(self, name)) and 1 <= getattr(self, name) <= 16,
                   'integer in [1, 16]')
         check('cpu_threads', is_int(self.cpu_threads) and 0 <= self.cpu_threads <= 256,
               'integer in [0, 256]')
+        check('project_limits', isinstance(self.project_limits, bool), 'bool')
+        check('momentum', is_num(self.momentum) and 0 <= self.momentum < 1, '[0, 1)')
         check('depenetrate', isinstance(self.depenetrate, bool), 'bool')
-        check('max_grad_norm', is_num(self.max_grad_norm) and self.max_grad_norm > 0, '> 0')
 
     def replace(self, **changes) -> 'RefinementConfig':
         """A copy with some fields changed (validated)."""
@@ -341,55 +358,40 @@ class _NearestNeighbours:
             self._np = points.detach().double().numpy()
             self.tree = cKDTree(self._np)
 
-    def to_object(self, query: Tensor, k: int = 1) -> Tensor:
-        """query (B, Q, 3) -> (B, Q, k) indices of the k nearest object points (nearest first)."""
+    def to_object(self, query: Tensor, k: int = 1, with_distance: bool = False):
+        """query (B, Q, 3) -> (B, Q, k) indices of the k nearest object points (nearest first)
+        [and their distances (B, Q, k)]."""
         B, Q = query.shape[:2]
         k = min(int(k), self.points.shape[0])
         if not self.cpu:
             d = torch.cdist(query.detach(), self.points.unsqueeze(0).expand(B, -1, -1))
-            return d.topk(k, dim=2, largest=False).indices
+            val, idx = d.topk(k, dim=2, largest=False)
+            return (idx, val) if with_distance else idx
         q = query.detach().double().cpu().numpy().reshape(-1, 3)
-        _, idx = self.tree.query(q, k=k)
-        return torch.from_numpy(np.asarray(idx, np.int64).reshape(B, Q, k)).to(query.device)
+        dist, idx = self.tree.query(q, k=k)
+        idx = torch.from_numpy(np.asarray(idx, np.int64).reshape(B, Q, k)).to(query.device)
+        if not with_distance:
+            return idx
+        dist = torch.from_numpy(np.asarray(dist).reshape(B, Q, k)).to(query.device, query.dtype)
+        return idx, dist
 
-    def to_hand(self, verts: Tensor, k: int = 1, radius: float = 0.02
-                ) -> tuple[Tensor, Tensor, Tensor]:
-        """Object points near each candidate's hand and their nearest hand vertices.
-
-        verts (B, M, 3) -> (b (n,), p (n,), idx (n, k)): the pairs (candidate b, object point
-        p) whose nearest hand vertex is within ``radius``, and the k nearest vertex indices of
-        each (into M; neighbours beyond ``radius`` repeat the nearest). Only points inside a
-        candidate's hand bounding box grown by ``radius`` are queried."""
+    def nearest_vertices(self, verts: Tensor, b: Tensor, query: Tensor, k: int) -> Tensor:
+        """For ``query (n, 3)`` points of candidates ``b (n,)``, the indices (n, k) of their k
+        nearest among that candidate's vertices ``verts (B, M, 3)`` (nearest first)."""
         B, M = verts.shape[:2]
         k = min(int(k), M)
-        with torch.no_grad():
-            lo = verts.amin(1) - radius                                  # (B, 3)
-            hi = verts.amax(1) + radius
-            pts = self.points
-            inb = ((pts[None] >= lo[:, None]) & (pts[None] <= hi[:, None])).all(-1)   # (B, P)
-            b, p = torch.nonzero(inb, as_tuple=True)                     # (n0,) each
-            dev = verts.device
-            if b.numel() == 0:
-                e = torch.zeros(0, dtype=torch.long, device=dev)
-                return e, e, torch.zeros(0, k, dtype=torch.long, device=dev)
-            if not self.cpu:
-                d = (pts[p][:, None] - verts[b]).norm(dim=-1)            # (n0, M)
-                val, idx = d.topk(k, dim=1, largest=False)
-                keep = val[:, 0] <= radius
-                idx = torch.where(val <= radius, idx, idx[:, :1])
-                return b[keep], p[keep], idx[keep]
-            off = np.zeros((B, 3))
-            off[:, 0] = np.arange(B) * self._OFFSET_M
-            v = verts.detach().double().cpu().numpy() + off[:, None]     # (B, M, 3)
-            bn, pn = b.cpu().numpy(), p.cpu().numpy()
-            o = self._np[pn] + off[bn]                                   # (n0, 3)
-            dist, idx = self._kdtree(v.reshape(-1, 3)).query(o, k=k, distance_upper_bound=radius)
-            dist = np.asarray(dist).reshape(-1, k)
-            idx = np.asarray(idx, np.int64).reshape(-1, k)
-            keep = np.isfinite(dist[:, 0])
-            idx = np.where(np.isfinite(dist), idx, idx[:, :1])[keep] - (bn[keep] * M)[:, None]
-            keep_t = torch.from_numpy(keep).to(dev)
-            return b[keep_t], p[keep_t], torch.from_numpy(idx).to(dev)
+        if not self.cpu:
+            d = (query[:, None] - verts[b]).norm(dim=-1)                   # (n, M)
+            return d.topk(k, dim=1, largest=False).indices
+        off = np.arange(B, dtype=np.float64) * self._OFFSET_M
+        v = verts.detach().double().cpu().numpy().copy()                   # (B, M, 3)
+        v[..., 0] += off[:, None]
+        bn = b.cpu().numpy()
+        q = query.detach().double().cpu().numpy().copy()
+        q[:, 0] += off[bn]
+        _, idx = self._kdtree(v.reshape(-1, 3)).query(q, k=k)
+        idx = np.asarray(idx, np.int64).reshape(-1, k) - (bn * M)[:, None]
+        return torch.from_numpy(np.clip(idx, 0, M - 1)).to(verts.device)
 
     def root(self, root: Tensor) -> Tensor:
         """root (B, 3) -> (B,) index of the nearest object point."""
@@ -503,6 +505,16 @@ class _SubsetSkin:
         self.v_col = self.v.unsqueeze(-1)                               # (B, M, 3, 1)
         self.n_col = self.n.unsqueeze(-1)
 
+    def repeated(self, n: int, rows: Tensor) -> '_SubsetSkin':
+        """The same skin for the candidates ``rows`` repeated ``n`` times."""
+        e = _SubsetSkin.__new__(_SubsetSkin)
+        e.__dict__.update(self.__dict__)
+        rep = (lambda t: t[rows].repeat(n, *([1] * (t.dim() - 1))))
+        for name in ('j_rest', 'v', 'n', 'j_rest_col', 'v_col', 'n_col'):
+            setattr(e, name, rep(getattr(self, name)))
+        e.bones = rep(self.bones) if self.fingers else [rep(b) for b in self.bones]
+        return e
+
     def _fk(self, rot: Tensor) -> tuple[Tensor, Tensor]:
         """Local rotations (B, 16, 3, 3) -> world rotations (B, 16, 3, 3), joints (B, 16, 3, 1)."""
         B, J = rot.shape[:2]
@@ -529,8 +541,13 @@ class _SubsetSkin:
         return R_all, P_all
 
     def __call__(self, translation: Tensor, pose: Tensor, normals: bool = True):
-        B, J = pose.shape[:2]
-        rot = _rodrigues(pose)                                          # (B, 16, 3, 3)
+        """translation (B, 3), pose (B, 16, 3) axis-angle -> (vertices (B, M, 3), normals
+        (B, M, 3) or None, root joint (B, 3))."""
+        return self.from_rotations(translation, _rodrigues(pose), normals)
+
+    def from_rotations(self, translation: Tensor, rot: Tensor, normals: bool = True):
+        """As ``__call__`` with the local rotations given as matrices ``rot (B, 16, 3, 3)``."""
+        B, J = rot.shape[:2]
         v_col = self.v_col
         if self.pd is not None:
             v_col = (self.v + (pose_features(rot) @ self.pd).view(B, -1, 3)).unsqueeze(-1)
@@ -552,9 +569,9 @@ class _Energy:
     """Evaluates the per-candidate terms of L_opt on the subset hand (the loop's objective).
 
     Correspondences (the ``sign_neighbours`` nearest object points of every loop vertex, the
-    ``hand_sign_neighbours`` nearest loop vertices of every object point near the hand) are
-    recomputed by :meth:`refresh`; every call recomputes the distances from the posed hand
-    against them (differentiable). The root's nearest object point is looked up every call."""
+    nearest loop vertex of every object point near the hand, the root's nearest object point)
+    are recomputed by :meth:`refresh`; every call recomputes the distances from the posed hand
+    against them (differentiable)."""
 
     def __init__(self, hand, shape, target_profile, target_root, pose_hat, points, normals,
                  config, query_ids):
@@ -567,21 +584,35 @@ class _Energy:
         self.cfg = config
         self.k = target_profile.shape[1]
         self.skin = _SubsetSkin(hand, shape, query_ids)           # profile ids first
+        self.shape = shape
+        self.ids = query_ids
         self.nn = _NearestNeighbours(points)
         self.K = max(1, min(config.sign_neighbours, points.shape[0]))
-        self.Kh = max(1, min(config.hand_sign_neighbours, int(query_ids.numel())))
         w = torch.exp(-config.delta * target_profile ** 2)        # (B, k)
         self.w = w / (w.sum(1, keepdim=True) + 1e-9)              # normalised weights
         self._idx_h = self._flat_o = self._b_o = self._pts_o = self._idx_r = None
         self._obj_active = False
 
+    def _batched(self, n: int, rows: Tensor) -> '_Energy':
+        """A copy of this energy for the candidates ``rows`` repeated ``n`` times (trials)."""
+        e = _Energy.__new__(_Energy)
+        e.__dict__.update(self.__dict__)
+        e.target = self.target[rows].repeat(n, 1)
+        e.target_root = self.target_root[rows].repeat(n)
+        e.pose_hat_local = self.pose_hat_local[rows].repeat(n, 1, 1)
+        e.w = self.w[rows].repeat(n, 1)
+        e.shape = self.shape[rows].repeat(n, 1)
+        e.skin = self.skin.repeated(n, rows)
+        e._idx_h = e._idx_r = None
+        return e
+
     def refresh(self, verts: Tensor, vnorm: Tensor) -> None:
         """New correspondences for the loop vertices ``verts, vnorm (B, Q, 3)``: for each
         vertex the nearest object point (profile) and, of its K nearest, the one with the
         largest point-to-plane distance (collision; the robust sign); for each object point
-        near the hand, of its Kh nearest loop vertices the one with the largest distance."""
+        near the hand its nearest loop vertex."""
         with torch.no_grad():
-            idx_h = self.nn.to_object(verts, self.K)                               # (B, Q, K)
+            idx_h, dist_h = self.nn.to_object(verts, self.K, with_distance=True)    # (B, Q, K)
             B, Q, K = idx_h.shape
             if K > 1:
                 sd = _plane_distance_all(verts, self.points, self.normals, idx_h)   # (B, Q, K)
@@ -589,19 +620,28 @@ class _Energy:
             else:
                 col = idx_h[..., 0]
             self._idx_h = torch.cat([idx_h[:, :self.k, 0], col], 1)                 # (B, k+Q)
-            ob_b, ob_p, idx_o = self.nn.to_hand(verts, self.Kh, self.cfg.object_hand_radius_m)
-            self._obj_active = ob_b.numel() > 0
+            # object -> hand pairs: the object points among the K nearest of some loop vertex
+            # within object_hand_radius_m (from the hand -> object neighbour lists: no second
+            # search)
+            near = dist_h <= self.cfg.object_hand_radius_m                          # (B, Q, K)
+            self._obj_active = bool(near.any())
             if self._obj_active:
-                pts_o = self.points[ob_p]                                           # (n, 3)
-                flat = ob_b[:, None] * Q + idx_o                                    # (n, Kh)
-                if flat.shape[1] > 1:
-                    h = verts.reshape(-1, 3)[flat]                                  # (n, Kh, 3)
-                    hn = vnorm.reshape(-1, 3)[flat]
-                    so = ((pts_o[:, None] - h) * hn).sum(-1)                        # (n, Kh)
-                    flat = flat.gather(1, so.argmax(1, keepdim=True))
-                self._flat_o = flat[:, 0]                                           # (n,)
+                P = self.points.shape[0]
+                b, q, j = torch.nonzero(near, as_tuple=True)                        # (n0,)
+                key = b * P + idx_h[b, q, j]                                        # (b, p) pair
+                uniq, inv = torch.unique(key, return_inverse=True)                  # (n,)
+                ob_b = uniq // P
+                o = self.points[uniq % P]                                           # (n, 3)
+                # their 3 nearest loop vertices (of the own candidate) and, the robust sign
+                # again, of those the one with the largest point-to-plane distance decides
+                nearest = self.nn.nearest_vertices(verts, ob_b, o, 3)                # (n, kk)
+                hv = verts[ob_b[:, None], nearest]                                  # (n, kk, 3)
+                hn = vnorm[ob_b[:, None], nearest]
+                so = ((o[:, None] - hv) * hn).sum(-1)                               # (n, kk)
+                qsel = nearest.gather(1, so.argmax(1, keepdim=True))[:, 0]          # (n,)
+                self._pts_o = o
+                self._flat_o = ob_b * Q + qsel                                      # (n,)
                 self._b_o = ob_b
-                self._pts_o = pts_o
 
     def __call__(self, translation, pose, refresh: bool = True, terms: bool = True):
         """Per-candidate terms (B,) each (``terms=False``: only the weighted total (B,), not
@@ -662,14 +702,32 @@ def _push_out(energy: '_Energy', translation: Tensor, pose: Tensor, total0: Tens
         u = (depth[..., None] * n_nn).sum(1)                            # (B, 3)
         coherence = u.norm(dim=1) / depth.sum(1).clamp_min(1e-12)       # (B,) in [0, 1]
         u = u / u.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        shift = (depth.amax(1) + cfg.tau_col).clamp(max=cfg.max_push_m)   # (B,)
-        ok = need & (coherence > 0.5)
-        if not bool(ok.any()):
-            return translation
-        moved = translation + torch.where(ok, shift, torch.zeros_like(shift))[:, None] * u
-        trial = energy(moved, pose, refresh=True)['total']
-        accept = ok & (trial < total0)
-        return torch.where(accept[:, None], moved, translation)
+        # second direction: back along the approach (out of the palm's side), for starts
+        # whose penetrating normals disagree (a hand wrapped around a handle, in a hole)
+        from .placement import palm_normal
+        rows = torch.nonzero(need).reshape(-1)                          # deep candidates only
+        t_r, p_r = translation[rows], pose[rows]
+        back = -palm_normal(energy.hand(t_r, p_r, energy.shape[rows]).joints)     # (R, 3)
+        base = (depth.amax(1) + cfg.tau_col)[rows]                      # (R,)
+        ok_u = (coherence > 0.25)[rows]
+        R = rows.numel()
+        trials = []
+        for d, ok_d in ((u[rows], ok_u), (back, torch.ones_like(ok_u))):
+            for f in (0.5, 1.0, 1.5):
+                shift = torch.where(ok_d, (f * base).clamp(max=cfg.max_push_m),
+                                    torch.zeros_like(base))
+                trials.append(t_r + shift[:, None] * d)
+        n = len(trials)
+        moved = torch.cat(trials)                                       # (n R, 3)
+        trial = energy._batched(n, rows)(moved, p_r.repeat(n, 1, 1), refresh=True,
+                                         terms=False).view(n, R)        # (n, R) L_opt
+        trial = torch.nan_to_num(trial, nan=math.inf, posinf=math.inf)
+        best, which = trial.min(0)
+        accept = best < total0[rows]
+        pick = moved.view(n, R, 3)[which, torch.arange(R, device=translation.device)]
+        out = translation.clone()
+        out[rows] = torch.where(accept[:, None], pick, t_r)
+        return out
 
 
 def _subsample(points: Tensor, normals: Tensor, num: int, ordered: bool,
@@ -781,7 +839,20 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
         t_cur = translation
         if cfg.depenetrate and cfg.iterations > 0:
             t_cur = _push_out(energy, translation, pose, initial_losses['total'])
+    if cfg.project_limits:
+        lo = hand.joint_limits[1:, :, 0].to(dtype)                   # (15, 3) rad
+        hi = hand.joint_limits[1:, :, 1].to(dtype)
+        frames = hand.joint_frames[1:].to(dtype)                     # (15, 3, 3)
+
+        def project(x: Tensor) -> Tensor:
+            local = x[:, 6:].view(B, NUM_JOINTS - 1, 3)
+            anat = torch.einsum('jab,Bja->Bjb', frames, local)
+            anat = torch.maximum(torch.minimum(anat, hi), lo)
+            local = torch.einsum('jab,Bjb->Bja', frames, anat)
+            return torch.cat([x[:, :6], local.reshape(B, -1)], 1)
     x_cur = torch.cat([t_cur, pose.reshape(B, -1)], 1)            # (B, 3 + 48) packed
+    if cfg.project_limits:
+        x_cur = project(x_cur)
     # parameter groups: translation, global orientation, local joints (one step norm each)
     groups = ((0, 3, cfg.translation_lr), (3, 6, cfg.lr), (6, 3 + 3 * NUM_JOINTS, cfg.joint_lr))
 
@@ -793,7 +864,9 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
     history = []                                                  # best_loss per step
     m = torch.zeros_like(x_cur)
     v = x_cur.new_zeros(B, len(groups))                           # per candidate and group
-    beta1, beta2, eps = 0.9, 0.99, 1e-30
+    beta1, beta2, eps = cfg.momentum, 0.99, 1e-30
+    mult = x_cur.new_ones(B)                                      # per-candidate step factor
+    prev = None
     n_iter = cfg.iterations
     it = 0
     for it in range(n_iter + 1):
@@ -807,7 +880,6 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
                 (g,) = torch.autograd.grad(total.sum(), (xv,))     # (B, 51)
         with torch.no_grad():
             cur = total.detach()
-            if _DEBUG: print(it, cur[:2].tolist(), x_cur[:2, :3].tolist())
             improved = active & torch.isfinite(cur) & (cur < best_loss)
             best_loss = torch.where(improved, cur, best_loss)
             best_x = torch.where(improved[:, None], x_cur, best_x)
@@ -830,6 +902,12 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
             m.mul_(beta1).add_(g, alpha=1 - beta1)
             sq = torch.stack([(g[:, a:b] * g[:, a:b]).sum(1) for a, b, _ in groups], 1)  # (B, 3)
             v.mul_(beta2).add_(sq, alpha=1 - beta2)
+            # step-size control per candidate ("bold driver"): shrink after a step that
+            # raised L_opt, grow back (up to the cosine schedule) after one that lowered it
+            if prev is not None:
+                up = cur > prev
+                mult = torch.where(up, (mult * 0.7).clamp(min=0.2), (mult * 1.2).clamp(max=1.0))
+            prev = cur
             frac = it / max(n_iter - 1, 1)
             scale = cfg.final_lr_fraction + (1 - cfg.final_lr_fraction) * 0.5 * (
                 1 + math.cos(math.pi * frac))
@@ -837,10 +915,12 @@ def _refine(hand, translation, pose, shape, target_profile, target_root_distance
             bc2 = math.sqrt(1 - beta2 ** (it + 1))
             denom = v.sqrt() / bc2 + eps                                   # (B, 3)
             lr_g = torch.tensor([lr for _, _, lr in groups], dtype=dtype, device=device)
-            fac = (scale / bc1) * lr_g / denom * active[:, None].to(dtype)   # (B, 3)
+            fac = (scale / bc1) * lr_g / denom * (mult * active.to(dtype))[:, None]  # (B, 3)
             fac = torch.where(v > 0, fac, torch.zeros_like(fac))
             x_cur = torch.cat([x_cur[:, a:b] - m[:, a:b] * fac[:, i:i + 1]
                                for i, (a, b, _) in enumerate(groups)], 1)
+            if cfg.project_limits:
+                x_cur = project(x_cur)
             if not bool(torch.isfinite(cur).all()):
                 bad = ~torch.isfinite(x_cur).all(1) | ~torch.isfinite(cur)
                 x_cur = torch.where(bad[:, None], best_x, x_cur)
