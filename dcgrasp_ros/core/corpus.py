@@ -70,8 +70,11 @@ PRESETS = {
     # this machine (2 CPU cores shared with other jobs): measured 0.9 accepted grasps/s with
     # --workers 2 at a load average of 5-7 (about 2.5k grasps, 41 % acceptance, ~50 min);
     # on an idle 2-core machine expect about 2-3x that
-    'default': CorpusPreset('default', num_objects=200, candidates_per_object=32,
-                            objects_per_shard=8, iterations=100, batch_size=32),
+    # 128 candidates per object in one batch: a batch's cost grows much slower than its
+    # size (per-op overhead dominates at 32), and the object's construction (mesh + grid
+    # SDF, ~1 s) is shared by 4x as many candidates
+    'default': CorpusPreset('default', num_objects=200, candidates_per_object=128,
+                            objects_per_shard=4, iterations=100, batch_size=128),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),

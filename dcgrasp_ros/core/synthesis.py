@@ -209,12 +209,25 @@ _TYPE_SPECS = {
 
 
 def _capsule_distance(pts: Tensor, starts: Tensor, ends: Tensor) -> Tensor:
-    """Distance of points ``(B, P, 3)`` to segments ``(B, C, 3)``-``(B, C, 3)``: (B, C, P)."""
+    """Distance of points ``(B, P, 3)`` (or ``(P, 3)``, shared) to segments
+    ``(B, C, 3)``-``(B, C, 3)``: (B, C, P).
+
+    Expanded with batched matrix products (no ``(B, C, P, 3)`` temporaries): with
+    ``a = p - s`` and ``u = e - s``, ``|a - t u|^2 = |a|^2 - 2 t a.u + t^2 |u|^2``. The
+    points are centred on the segments' mean first so that the expansion keeps float32
+    precision (object scale ~0.1 m: error of the squared distance ~1e-9 m^2)."""
+    centre = starts.mean(1, keepdim=True)                                # (B, 1, 3)
+    p = pts - centre                                                     # (B, P, 3)
+    s = starts - centre                                                  # (B, C, 3)
     ab = ends - starts                                                   # (B, C, 3)
-    ap = pts[:, None] - starts[:, :, None]                               # (B, C, P, 3)
-    t = ((ap * ab[:, :, None]).sum(-1) / (ab * ab).sum(-1)[..., None].clamp_min(1e-10)
-         ).clamp(0.0, 1.0)                                               # (B, C, P)
-    return (ap - t[..., None] * ab[:, :, None]).norm(dim=-1)
+    pt = p.transpose(1, 2)                                               # (B, 3, P)
+    ab2 = (ab * ab).sum(-1, keepdim=True)                                # (B, C, 1)
+    sab = (s * ab).sum(-1, keepdim=True)                                 # (B, C, 1)
+    ap_ab = torch.bmm(ab, pt) - sab                                      # (B, C, P)
+    ap2 = (p * p).sum(-1)[:, None] - 2.0 * torch.bmm(s, pt) + (s * s).sum(-1, keepdim=True)
+    t = (ap_ab / ab2.clamp_min(1e-10)).clamp(0.0, 1.0)
+    d2 = ap2 - t * (2.0 * ap_ab - t * ab2)
+    return d2.clamp_min(1e-12).sqrt()
 
 
 def _pad_distance(sd: Tensor) -> Tensor:
@@ -572,7 +585,7 @@ class GraspSynthesizer:
         verts, joints = skin(t, R, local)
         starts, ends = self._capsules(joints, verts, seg_r)
         B = t.shape[0]
-        d = _capsule_distance(pts[None].expand(B, -1, -1), starts, ends).amin(1)  # (B, P)
+        d = _capsule_distance(pts[None], starts, ends).amin(1)          # (B, P)
         idx = d.topk(K, dim=1, largest=False).indices                    # (B, K)
         return pts[idx]
 
