@@ -67,9 +67,10 @@ PRESETS = {
     # tests: two objects, one small batch each, a handful of accepted grasps, seconds
     'smoke': CorpusPreset('smoke', num_objects=2, candidates_per_object=12, objects_per_shard=1,
                           iterations=60, batch_size=12, families=('cylinder', 'rounded_box')),
-    # this machine (2 CPU cores shared with other jobs): measured 0.9 accepted grasps/s with
-    # --workers 2 at a load average of 5-7 (about 2.5k grasps, 41 % acceptance, ~50 min);
-    # on an idle 2-core machine expect about 2-3x that
+    # this machine (2 CPU cores shared with other jobs): with 32 candidates per object it
+    # gave 2.2 accepted grasps/s with --workers 2 (3004 grasps, 47 % acceptance, 1381 s)
+    # and 3.2/s with --workers 1 on 6 objects at a load average of ~2; this setting gave
+    # 4.5-5.2/s (same acceptance and quality) on the same 6 objects, workers 1, same load
     # 128 candidates per object in one batch: a batch's cost grows much slower than its
     # size (per-op overhead dominates at 32), and the object's construction (mesh + grid
     # SDF, ~1 s) is shared by 4x as many candidates
