@@ -39,7 +39,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 import datetime as _dt
-import hashlib
 import json
 import math
 import os
@@ -53,6 +52,8 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tupl
 import zlib
 
 import numpy as np
+
+from .checkpoint import sha256_file
 
 SCHEMA = 'dcgrasp-benchmark/1'
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -332,12 +333,6 @@ def rng_for(seed: int, *names) -> np.random.Generator:
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, stream_seed(seed, *names)])
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for chunk in iter(lambda: f.read(1 << 20), b''):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def describe_checkpoint(path: Optional[str]) -> dict:

@@ -61,7 +61,8 @@ def git_revision(start: str | os.PathLike | None = None) -> str:
         return 'unknown'
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file, read in 1 MiB chunks."""
     h = hashlib.sha256()
     with open(path, 'rb') as f:
         for chunk in iter(lambda: f.read(1 << 20), b''):
@@ -125,7 +126,7 @@ def save_checkpoint(path: str | os.PathLike, model: Denoiser, *, schedule_config
             'training_data_version': str(training_data_version),
             'git_revision': git_rev if git_rev is not None else git_revision(),
             'training_summary': training_summary or {},
-            'weights_sha256': _sha256(tmp / WEIGHTS_FILE),
+            'weights_sha256': sha256_file(tmp / WEIGHTS_FILE),
         }
         (tmp / CONFIG_FILE).write_text(json.dumps(meta, indent=1, sort_keys=False) + '\n')
         if path.exists():
@@ -186,7 +187,7 @@ def load_checkpoint(path: str | os.PathLike, *, expected_hand_id: str | None = N
     weights = path / WEIGHTS_FILE
     if not weights.is_file():
         raise FileNotFoundError(f'checkpoint: {weights} is missing')
-    digest = _sha256(weights)
+    digest = sha256_file(weights)
     if digest != meta['weights_sha256']:
         raise ValueError(f'checkpoint: {weights} is corrupt: sha256 {digest[:12]}... does not match '
                          f"weights_sha256 {str(meta['weights_sha256'])[:12]}... in {CONFIG_FILE}")
