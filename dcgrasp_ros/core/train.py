@@ -362,7 +362,13 @@ def prepare_arrays(corpus, model_config: DenoiserConfig, *, hand_model: str = 'b
         raise ValueError(f'model rest_vertex_ids: max {max(ids)}: the hand has {rest_full.shape[1]} vertices')
     cfg = replace(cfg, profile_size=profile_size if cfg.predict_profile else cfg.profile_size,
                   num_rest_vertices=len(ids), rest_vertex_ids=tuple(ids))
-    version = _get(corpus, 'version') or _get(corpus, 'data_version') or _get(corpus, 'format_version')
+    manifest = _get(corpus, 'manifest') or {}
+    version = _get(corpus, 'version') or _get(corpus, 'data_version')
+    if version is None and isinstance(manifest, dict) and manifest.get('signature'):
+        # The corpus manifest identifies the exact data: format version + build signature.
+        version = f"corpus-v{manifest.get('format_version', '?')}-{manifest['signature']}"
+    if version is None:
+        version = _get(corpus, 'format_version')
     t = torch.from_numpy
     arrays = TrainingArrays(
         bps=t(bps), bps_index=t(bps_index), rest=t(np.ascontiguousarray(rest_full[:, list(ids)])),
