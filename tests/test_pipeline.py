@@ -8,12 +8,7 @@ from dcgrasp_ros.core.pipeline import (DEFAULT_CHECKPOINT, METRIC_KEYS, NPZ_KEYS
 from dcgrasp_ros.core.refinement import RefinementConfig
 
 
-@pytest.fixture(scope='module', autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures('one_thread')
 
 
 def sphere(n=512, radius=0.04):

@@ -6,21 +6,11 @@ import pytest
 import torch
 
 from dcgrasp_ros.core import geometry
-from dcgrasp_ros.core.hand_model import hand_direction, load_hand_model
+from dcgrasp_ros.core.hand_model import hand_direction
 from dcgrasp_ros.core.placement import palm_normal, place_hand, rotation_between
 
 
-@pytest.fixture(scope='module', autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope='module')
-def hand():
-    return load_hand_model()
+pytestmark = pytest.mark.usefixtures('one_thread')
 
 
 def box_cloud(half=(0.03, 0.05, 0.08), n=40):

@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from dcgrasp_ros.core import geometry
-from dcgrasp_ros.core.hand_model import load_hand_model
 from dcgrasp_ros.core.placement import palm_normal, place_hand
 from dcgrasp_ros.core.refinement import (LOSS_NAMES, RefinementConfig, _Energy, _SubsetSkin,
                                          collision_vertex_ids, penetration_depth, refine,
@@ -31,18 +30,7 @@ def sphere_cloud(n=1024, radius=RADIUS, seed=0):
             torch.tensor(nrm, dtype=torch.float32))
 
 
-@pytest.fixture(scope='module', autouse=True)
-def one_thread():
-    """One intra-op thread while this module runs (the CPU is shared; restored after)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope='module')
-def hand():
-    return load_hand_model()
+pytestmark = pytest.mark.usefixtures('one_thread')
 
 
 @pytest.fixture(scope='module')
