@@ -296,14 +296,20 @@ def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
         except (OSError, ValueError):
             pass
 
-    def finish_shard(s, arrays):
-        _save_shard(shard_path(out, s), arrays, signature)
+    def write_manifest(complete: bool) -> dict:
+        """Rewrite manifest.json and append a CORPUS_PARTIAL / CORPUS_READY status line."""
         man = _manifest(out, preset, int(seed), hand, signature, num_shards,
-                        prev + time.time() - t0, complete=False)
+                        prev + time.time() - t0, complete=complete)
         mpath.write_text(json.dumps(man, indent=1))
         if status_file:
+            tag = 'CORPUS_READY' if complete else 'CORPUS_PARTIAL'
             with open(status_file, 'a') as fh:
-                fh.write(f'CORPUS_PARTIAL {out.resolve()} {man["num_samples"]}\n')
+                fh.write(f'{tag} {out.resolve()} {man["num_samples"]}\n')
+        return man
+
+    def finish_shard(s, arrays):
+        _save_shard(shard_path(out, s), arrays, signature)
+        write_manifest(complete=False)
 
     from tqdm import tqdm
     bar = tqdm(total=num_shards, initial=num_shards - len(todo), desc='corpus shards',
@@ -325,13 +331,7 @@ def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
                 finish_shard(s, arrays)
                 bar.update(1)
     bar.close()
-    man = _manifest(out, preset, int(seed), hand, signature, num_shards,
-                    prev + time.time() - t0, complete=True)
-    mpath.write_text(json.dumps(man, indent=1))
-    if status_file:
-        with open(status_file, 'a') as fh:
-            fh.write(f'CORPUS_READY {out.resolve()} {man["num_samples"]}\n')
-    return man
+    return write_manifest(complete=True)
 
 
 # ---------------------------------------------------------------------------------------
