@@ -14,13 +14,18 @@ COMMANDS = {
     'benchmark': "Run the paper's evaluation protocol and the speed protocol.",
     'render': 'Render the hand model (poses and shapes) to PNG.',
 }
+ALIASES = {'dataset': 'corpus'}
+"""Other names accepted for a sub-command (``dcgrasp dataset`` is ``dcgrasp corpus``)."""
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(prog='dcgrasp', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
-    name = next((a for a in argv if not a.startswith('-')), None)
+    pos = next((i for i, a in enumerate(argv) if not a.startswith('-')), None)
+    if pos is not None and argv[pos] in ALIASES:
+        argv = list(argv[:pos]) + [ALIASES[argv[pos]]] + list(argv[pos + 1:])
+    name = argv[pos] if pos is not None else None
     for cmd, help_text in COMMANDS.items():
         if cmd == name:
             module = importlib.import_module(f'dcgrasp_ros.commands.{cmd}')

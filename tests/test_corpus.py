@@ -107,6 +107,19 @@ def test_resume_skips_finished_shards(built):
     assert again['num_samples'] == man['num_samples']
 
 
+def test_dataset_alias_and_candidate_override(tmp_path):
+    """`dcgrasp dataset` (the issue's name) runs the corpus command; the candidate count per
+    object can be overridden and is validated with the field's name and range."""
+    from dcgrasp_ros import cli
+    assert cli.main(['dataset', '--out', str(tmp_path), '--preset', 'smoke', '--objects', '1',
+                     '--candidates-per-object', '5']) == 0
+    man = json.loads((tmp_path / 'manifest.json').read_text())
+    assert man['preset']['candidates_per_object'] == 5 and man['attempts'] == 5
+    assert man['num_objects'] == 1
+    with pytest.raises(ValueError, match=r'candidates_per_object: 0 outside \[1, 4096\]'):
+        build_corpus(tmp_path / 'x', preset='smoke', candidates_per_object=0)
+
+
 def test_format_version_is_checked(built, tmp_path):
     out, _, _ = built
     for name in os.listdir(out):

@@ -20,6 +20,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--workers', type=int, default=1, help='parallel processes')
     p.add_argument('--objects', type=int, default=None, help="override the preset's object count")
+    p.add_argument('--candidates-per-object', type=int, default=None,
+                   help="override the preset's optimised candidates per object (about half "
+                        'are accepted)')
     p.add_argument('--no-resume', action='store_true', help='rebuild finished shards too')
     p.add_argument('--report', default=None, metavar='DIR',
                    help='write the report (markdown, PNG histograms and gallery) to DIR')
@@ -37,7 +40,8 @@ def run(args) -> int:
         t0 = time.time()
         man = build_corpus(out, preset=args.preset, seed=args.seed, workers=args.workers,
                            resume=not args.no_resume, hand_source=args.hand_model,
-                           status_file=args.status_file, num_objects=args.objects)
+                           status_file=args.status_file, num_objects=args.objects,
+                           candidates_per_object=args.candidates_per_object)
         print(f'corpus: {man["num_samples"]} grasps on {man["num_objects"]} objects in '
               f'{out} ({time.time() - t0:.0f} s this run, acceptance '
               f'{man["acceptance_rate"]}, {man["accepted_per_s"]} accepted/s overall)')

@@ -67,15 +67,14 @@ PRESETS = {
     # tests: two objects, one small batch each, a handful of accepted grasps, seconds
     'smoke': CorpusPreset('smoke', num_objects=2, candidates_per_object=12, objects_per_shard=1,
                           iterations=60, batch_size=12, families=('cylinder', 'rounded_box')),
-    # this machine (2 CPU cores shared with other jobs): with 32 candidates per object it
-    # gave 2.2 accepted grasps/s with --workers 2 (3004 grasps, 47 % acceptance, 1381 s)
-    # and 3.2/s with --workers 1 on 6 objects at a load average of ~2; this setting gave
-    # 4.5-5.2/s (same acceptance and quality) on the same 6 objects, workers 1, same load
-    # 128 candidates per object in one batch: a batch's cost grows much slower than its
-    # size (per-op overhead dominates at 32), and the object's construction (mesh + grid
-    # SDF, ~1 s) is shared by 4x as many candidates
-    'default': CorpusPreset('default', num_objects=200, candidates_per_object=128,
-                            objects_per_shard=4, iterations=100, batch_size=128),
+    # this machine (2 CPU cores): 900 objects x 128 candidates, one batch per object. On
+    # 8 objects one process gave 7.3 accepted grasps/s at 47 % acceptance (after the
+    # metrics re-check went to kd-trees, the contact groups were vectorised, the capsule
+    # neighbours refreshed every 20 iterations and w_stability went to 3); the first
+    # version (32 candidates, 2 workers) gave 2.2/s. The build's measured throughput is in
+    # its manifest and in docs/corpus/README.md.
+    'default': CorpusPreset('default', num_objects=900, candidates_per_object=128,
+                            objects_per_shard=6, iterations=100, batch_size=128),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),
@@ -254,11 +253,13 @@ def _manifest(out_dir: Path, preset: CorpusPreset, seed: int, hand, signature: s
 def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
                  workers: int = 1, resume: bool = True, hand_source: str | None = None,
                  progress: bool = True, status_file: str | None = None,
-                 num_objects: int | None = None) -> dict:
+                 num_objects: int | None = None,
+                 candidates_per_object: int | None = None) -> dict:
     """Build (or finish) a corpus in ``out_dir``; returns the manifest.
 
     ``preset``: a name in ``PRESETS`` or a ``CorpusPreset``; ``num_objects`` overrides the
-    preset's object count; ``resume`` keeps finished shards (same signature); ``workers``
+    preset's object count and ``candidates_per_object`` its candidates per object (one
+    batch of at most 4096); ``resume`` keeps finished shards (same signature); ``workers``
     processes build shards in parallel (one torch thread each); ``status_file``: a line
     ``CORPUS_PARTIAL <dir> <n>`` is appended per finished shard and ``CORPUS_READY <dir> <n>``
     at the end.
@@ -271,6 +272,11 @@ def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
         if int(num_objects) < 1:
             raise ValueError(f'num_objects: {num_objects} must be >= 1')
         preset = replace(preset, num_objects=int(num_objects))
+    if candidates_per_object is not None:
+        if not 1 <= int(candidates_per_object) <= 4096:
+            raise ValueError(f'candidates_per_object: {candidates_per_object} outside [1, 4096]')
+        preset = replace(preset, candidates_per_object=int(candidates_per_object),
+                         batch_size=min(int(candidates_per_object), 4096))
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f'seed: {seed!r} must be a non-negative integer')
     if not 1 <= int(workers) <= 64:

@@ -149,8 +149,7 @@ class ObjectContext:
         self.mesh = mesh
         self._mesh_distance = None
         self._sim_parts = None
-        self._pts_t = torch.as_tensor(self.points)
-        self._nrm_t = torch.as_tensor(self.normals)
+        self._tree = None
 
     def signed_distance(self, query: np.ndarray) -> np.ndarray:
         """Object signed distance of ``query (Q, 3)``: mesh if given, else cloud; ``(Q,)``."""
@@ -161,8 +160,11 @@ class ObjectContext:
             if self._mesh_distance is None:
                 self._mesh_distance = geometry.MeshDistance(self.mesh)
             return self._mesh_distance(q)[0]
-        d, _ = geometry.signed_distance(torch.as_tensor(q), self._pts_t, self._nrm_t)
-        return d.numpy()
+        if self._tree is None:                                        # exact nearest point
+            from scipy.spatial import cKDTree
+            self._tree = cKDTree(self.points)
+        _, nn = self._tree.query(q)
+        return ((q - self.points[nn]) * self.normals[nn]).sum(-1)
 
     def bounds(self) -> np.ndarray:
         if self.mesh is not None:
@@ -265,14 +267,19 @@ def intersection_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch
 
 
 def _object_points_in_hand(v: np.ndarray, f: np.ndarray, obj: ObjectContext,
-                           hand: Optional[geometry.MeshDistance] = None) -> np.ndarray:
-    """Depths (m) of the object points lying inside the closed hand mesh."""
+                           hand=None) -> np.ndarray:
+    """Depths (m) of the object points lying inside the closed hand mesh. ``hand``: a
+    ``MeshDistance`` of it, or a callable returning one (built only when some object point
+    lies in the hand's bounding box)."""
     pts = obj.points
-    box = ((pts >= v.min(0)) & (pts <= v.max(0))).all(1)
-    if not box.any():
+    pts = pts[((pts >= v.min(0)) & (pts <= v.max(0))).all(1)]
+    if not pts.shape[0]:
         return np.zeros(0)
-    hand = hand if hand is not None else hand_distance(v, f)
-    d = hand(pts[box])[0]
+    if hand is None:
+        hand = hand_distance(v, f)
+    elif not isinstance(hand, geometry.MeshDistance):
+        hand = hand()
+    d = hand(pts)[0]
     return -d[d < 0.0]
 
 
@@ -421,7 +428,12 @@ def evaluate_grasps(hand_vertices, hand_faces, obj: Union[ObjectContext, dict], 
     out = []
     for i in range(n):
         depth_v = np.clip(-sd[i], 0.0, None)                          # (S,) hand vertices inside
-        hand = hand_distance(v[i], f)                                  # (cheap: kd-tree of samples)
+        cache = []                                                     # the hand's MeshDistance,
+
+        def hand(vi=v[i]):                                             # built on first use
+            if not cache:
+                cache.append(hand_distance(vi, f))
+            return cache[0]
         depth_o = _object_points_in_hand(v[i], f, obj, hand)          # object points inside hand
         max_pen = max(float(depth_v.max()), float(depth_o.max()) if depth_o.size else 0.0)
         pen_v = depth_v[depth_v > 0]
@@ -439,7 +451,8 @@ def evaluate_grasps(hand_vertices, hand_faces, obj: Union[ObjectContext, dict], 
         if a_err is not None:
             m.angle_deg = float(a_err[i])
         if config.compute_volume:
-            m.intersection_volume_cm3 = intersection_volume_cm3(v[i], f, obj, config.volume_pitch_m, hand)
+            m.intersection_volume_cm3 = intersection_volume_cm3(v[i], f, obj, config.volume_pitch_m,
+                                                                hand())
         if config.simulate:
             m.sim_displacement_cm = simulation_displacement_cm(v[i], f, obj, config)
         out.append(m)
