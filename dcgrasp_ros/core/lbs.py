@@ -22,7 +22,7 @@ from torch import Tensor
 from .rotation import axis_angle_to_matrix
 
 __all__ = ['blend_shapes', 'vertices_to_joints', 'batch_rigid_transform', 'lbs',
-           'vertex_normals', 'pose_features']
+           'vertex_normals', 'pose_features', 'subset_rest']
 
 
 def blend_shapes(betas: Tensor, shapedirs: Tensor) -> Tensor:
@@ -108,3 +108,23 @@ def vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
         n = n.index_add(1, faces[:, c], fn)
     eps = torch.finfo(vertices.dtype).tiny ** 0.5
     return n / n.norm(dim=-1, keepdim=True).clamp_min(eps)
+
+
+@torch.no_grad()
+def subset_rest(hand, shape: Tensor, ids: Tensor):
+    """Rest-pose data of the vertex subset ``ids`` for fixed shapes ``shape (B, 10)``, for
+    skinning only those vertices (the optimisation loops of refinement and synthesis).
+
+    ``hand``: a ``HandModel`` (``rest_vertices``, ``J_regressor``, ``weights``, optional
+    ``posedirs``). Returns ``(j_rest (B, J, 3), v (B, M, 3), weights (M, J), posedirs)``, the
+    shaped rest joints and subset vertices, their skinning weights and the subset's pose
+    blend shapes ``(P, M*3)`` (None when the hand has none).
+    """
+    v_shaped = hand.rest_vertices(shape)                               # (B, S, 3)
+    j_rest = torch.einsum('bsk,js->bjk', v_shaped, hand.J_regressor)   # (B, J, 3)
+    v = v_shaped[:, ids].contiguous()
+    w = hand.weights[ids].contiguous()
+    pd = getattr(hand, 'posedirs', None)
+    if pd is not None:
+        pd = pd.reshape(pd.shape[0], hand.num_vertices, 3)[:, ids].reshape(pd.shape[0], -1)
+    return j_rest, v, w, pd

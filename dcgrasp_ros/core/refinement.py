@@ -92,7 +92,7 @@ import torch
 from torch import Tensor
 
 from .constants import NUM_BETAS, NUM_JOINTS
-from .lbs import pose_features
+from .lbs import pose_features, subset_rest
 from .rotation import axis_angle_to_matrix
 
 __all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
@@ -481,16 +481,8 @@ class _SubsetSkin:
             zeros_t = torch.zeros(B, 3, dtype=shape.dtype, device=shape.device)
             zeros_p = torch.zeros(B, NUM_JOINTS, 3, dtype=shape.dtype, device=shape.device)
             rest = hand(zeros_t, zeros_p, shape)                        # zero pose = v_shaped
-            v_shaped = hand.rest_vertices(shape)                        # (B, S, 3) metres
-            self.j_rest = torch.einsum('bsk,js->bjk', v_shaped, hand.J_regressor)  # (B, 16, 3)
-            self.v = v_shaped[:, ids].contiguous()                      # (B, M, 3)
+            self.j_rest, self.v, self.w, self.pd = subset_rest(hand, shape, ids)
             self.n = rest.normals[:, ids].contiguous()                  # (B, M, 3)
-            self.w = hand.weights[ids].contiguous()                     # (M, 16)
-            pd = getattr(hand, 'posedirs', None)
-            self.pd = None
-            if pd is not None:
-                S = hand.num_vertices
-                self.pd = pd.reshape(pd.shape[0], S, 3)[:, ids].reshape(pd.shape[0], -1)
         dev = shape.device
         self.fingers = tuple(hand.parents) == (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
         self.levels = [(j.to(dev), p.to(dev)) for j, p in _levels(hand.parents)]

@@ -43,7 +43,7 @@ from . import geometry, metrics
 from .constants import NUM_BETAS, NUM_JOINTS
 from .geometry import ObjectSDF
 from .hand_model import FINGER_CHAINS, hand_direction
-from .lbs import batch_rigid_transform, pose_features
+from .lbs import batch_rigid_transform, pose_features, subset_rest
 from .placement import place_hand
 from .rotation import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d
 
@@ -240,16 +240,7 @@ class _Skin:
     blend shapes), with the global rotation given as a matrix."""
 
     def __init__(self, hand, shape: Tensor, ids: Tensor):
-        with torch.no_grad():
-            v_shaped = hand.rest_vertices(shape)                         # (B, S, 3) m
-            self.j_rest = torch.einsum('bsk,js->bjk', v_shaped, hand.J_regressor)  # (B,16,3)
-            self.v = v_shaped[:, ids].contiguous()                       # (B, M, 3)
-            self.w = hand.weights[ids].contiguous()                      # (M, 16)
-            pd = getattr(hand, 'posedirs', None)
-            self.pd = None
-            if pd is not None:
-                S = hand.num_vertices
-                self.pd = pd.reshape(pd.shape[0], S, 3)[:, ids].reshape(pd.shape[0], -1)
+        self.j_rest, self.v, self.w, self.pd = subset_rest(hand, shape, ids)
         self.parents = hand.parents
 
     def __call__(self, translation: Tensor, rot_global: Tensor, local_pose: Tensor):
