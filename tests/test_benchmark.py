@@ -250,3 +250,37 @@ def test_report_region_replacement_keeps_other_text():
     assert out == 'a\n<!-- BEGIN GENERATED: quality -->\nnew\n<!-- END GENERATED: quality -->\nb\n'
     out2 = report.replace_region(out, 'speed', 'fast')
     assert out2.startswith(out) and '<!-- BEGIN GENERATED: speed -->\nfast\n' in out2
+
+
+def test_model_card_metrics_script_writes_measured_rows(tmp_path):
+    """scripts/model_card_metrics.py copies Table 1 'All' rows of a benchmark result into the
+    model card's and README's generated regions (numbers never typed by hand)."""
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        'model_card_metrics', Path(__file__).parents[1] / 'scripts' / 'model_card_metrics.py')
+    mcm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mcm)
+    cell = lambda m: {'mean': m, 'std': 1.0, 'n': 4}  # noqa: E731
+    rows = {stage: {k: cell(v) for k, v in (('pen_pct', p), ('fcon_pct', 100.0),
+                                            ('r_dist_mm', 7.25), ('angle_deg', 4.5))}
+            for stage, p in (('Init', 40.0), ('GE-opt', 3.125))}
+    result = {'git': {'revision': 'abcdef0123'}, 'created': '2026-12-15T00:00:00',
+              'command_line': 'dcgrasp benchmark --out x', 'sizing': {'samples_per_cell': 16},
+              'machine': {'logical_cpus': 2, 'device': 'cpu'},
+              'quality': {'tables': {'table1': {'training_like': {'All': rows},
+                                                'unseen': {'All': rows}}}}}
+    path = tmp_path / 'result.json'
+    path.write_text(json.dumps(result))
+    card = tmp_path / 'card.md'
+    card.write_text('# card\n<!-- BEGIN GENERATED: model-metrics -->\nold\n'
+                    '<!-- END GENERATED: model-metrics -->\ntail\n')
+    readme = tmp_path / 'readme.md'
+    readme.write_text('<!-- BEGIN GENERATED: benchmark-summary -->\n'
+                      '<!-- END GENERATED: benchmark-summary -->\n')
+    assert mcm.main([str(path), '--model-card', str(card), '--readme', str(readme)]) == 0
+    text = card.read_text()
+    assert 'old' not in text and text.endswith('tail\n') and '**16 samples' in text
+    assert '| mug, can, smartphone | GE-opt (refined) | 3.12 |' in text
+    assert 'git abcdef0' in text
+    assert '40.0 % → 3.1 %' in readme.read_text()
