@@ -155,3 +155,20 @@ def test_capsule_distance_matches_direct_form():
     p = pts.clone().requires_grad_(True)
     _capsule_distance(p, starts, ends).sum().backward()
     assert torch.isfinite(p.grad).all()
+
+
+def test_report_has_acceptance_distributions_gallery_and_simulation(built, tmp_path):
+    from dcgrasp_ros.commands.corpus import write_report
+    out, man, c = built
+    md = write_report(out, tmp_path, gallery_size=2, sim_subset=2).read_text()
+    for heading in ('## Acceptance per grasp type', '## Acceptance per object family',
+                    '## Distributions of accepted grasps', '## Gallery'):
+        assert heading in md
+    assert f'grasps: **{man["num_samples"]}**' in md
+    assert (tmp_path / 'gallery.png').stat().st_size > 1000
+    assert (tmp_path / 'histograms.png').stat().st_size > 1000
+    summary = json.loads((tmp_path / 'manifest_summary.json').read_text())
+    from dcgrasp_ros.core import metrics
+    if metrics.pybullet_available():
+        assert summary['simulation']['n'] == 2 and '## Simulated stability' in md
+        assert summary['simulation']['per_type']['all']['median'] >= 0.0

@@ -54,8 +54,10 @@ def run(args) -> int:
 
 # ---------------------------------------------------------------------------------------
 def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
-                 gallery_size: int = 24, sim_subset: int = 0) -> Path:
-    """Markdown statistics + PNG histograms + a PNG gallery of random accepted grasps."""
+                 gallery_size: int = 24, sim_subset: int = 96) -> Path:
+    """Markdown statistics + PNG histograms + a PNG gallery of random accepted grasps, and
+    the PyBullet displacement (``metrics.simulation_displacement_cm``, the benchmark's
+    protocol) of ``sim_subset`` random accepted grasps as an independent stability check."""
     import matplotlib
     matplotlib.use('Agg', force=False)
     import matplotlib.pyplot as plt
@@ -102,6 +104,19 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
     fig.savefig(rd / 'histograms.png', dpi=80)
     plt.close(fig)
 
+    from dcgrasp_ros.core.corpus import _object_seed
+    from dcgrasp_ros.core.training_objects import sample_training_object
+    meshes: dict = {}
+
+    def object_mesh(o: int):
+        """The mesh of corpus object row ``o``, regenerated (deterministic) from its seed."""
+        if o not in meshes:
+            fam = c.FAMILIES[int(c.object_family[o])]
+            obj = sample_training_object(np.random.default_rng(_object_seed(
+                int(man['seed']), int(c.object_global_index[o]))), fam)
+            meshes[o] = obj.mesh if obj.object_id == str(c.object_name[o]) else None
+        return meshes[o]
+
     # gallery: random accepted grasps, round-robin over families
     hand = load_hand_model(hand_source)
     rng = np.random.default_rng(seed)
@@ -124,24 +139,19 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
             out = hand(torch.as_tensor(c.translation[idx]), torch.as_tensor(c.pose[idx]),
                        torch.as_tensor(c.shape[idx]))
         faces = hand.faces.numpy()
-        from dcgrasp_ros.core.corpus import _object_seed
-        from dcgrasp_ros.core.training_objects import sample_training_object
-        meshes = {}
         for j, i in enumerate(idx):
             o = int(c.object_index[i])
-            if o not in meshes:        # regenerate the object (deterministic) for its mesh
-                fam = c.FAMILIES[int(c.object_family[o])]
-                obj = sample_training_object(np.random.default_rng(_object_seed(
-                    int(man['seed']), int(c.object_global_index[o]))), fam)
-                meshes[o] = obj.mesh if obj.object_id == str(c.object_name[o]) else None
             hand_mesh = (out.vertices[j].numpy(), faces, HAND_RGB)
-            m = meshes[o]
+            m = object_mesh(o)
             scenes.append([hand_mesh] if m is None else
                           [(np.asarray(m.vertices), np.asarray(m.faces), OBJECT_RGB), hand_mesh])
             titles.append(f'{c.FAMILIES[c.object_family[o]]} / '
                           f'{c.GRASP_TYPES[c.grasp_type[i]]}, r={c.root_distance[i] * 100:.1f} cm')
         render_grid(rd / 'gallery.png', scenes, titles, cols=6, size=2.4, view=(25.0, -50.0),
                     dpi=75)
+
+    # simulation: a random subset, the object free under gravity against the static hand
+    sim = simulate_subset(c, hand, object_mesh, min(int(sim_subset), n), rng)
 
     # markdown
     lines = ['# Training corpus report', '',
@@ -188,6 +198,17 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
         v = np.asarray(vals, np.float64) * scale
         lines.append(f'| {name} | {pct(v, 5):.2f} | {pct(v, 50):.2f} | {pct(v, 95):.2f} | '
                      f'{(v.max() if len(v) else float("nan")):.2f} |')
+    if sim:
+        lines += ['', '## Simulated stability (independent of the filter)', '',
+                  f'PyBullet displacement of the object (benchmark protocol: hand static, '
+                  f'object 1 kg under gravity along -z, friction 3, 35 steps) for {sim["n"]} '
+                  f'random accepted grasps ({sim["seconds"]:.0f} s); the filter itself uses '
+                  'the contact-normal stability energy, not this simulation.', '',
+                  '| grasp type | grasps | median [cm] | share < 2 cm | share < 5 cm |',
+                  '|---|---:|---:|---:|---:|']
+        for t, r in sim['per_type'].items():
+            lines.append(f'| {t} | {r["n"]} | {r["median"]:.2f} | {r["lt2"]:.0%} | '
+                         f'{r["lt5"]:.0%} |')
     lines += ['', '![histograms](histograms.png)', '',
               '## Gallery (random accepted grasps, round-robin over object families)', '',
               '![gallery](gallery.png)', '']
@@ -196,5 +217,45 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
     (rd / 'manifest_summary.json').write_text(json.dumps(
         {k: man[k] for k in ('num_samples', 'num_objects', 'acceptance_rate',
                              'acceptance_per_type', 'acceptance_per_family', 'rejections',
-                             'build_time_s', 'accepted_per_s', 'seed', 'preset')}, indent=1))
+                             'build_time_s', 'accepted_per_s', 'seed', 'preset')}
+        | {'simulation': sim}, indent=1))
     return md
+
+
+def simulate_subset(c, hand, object_mesh, count: int, rng) -> dict | None:
+    """PyBullet displacement (cm) of ``count`` random grasps of corpus ``c``, per grasp type:
+    ``{'n', 'seconds', 'per_type': {type: {'n', 'median', 'lt2', 'lt5'}}}``; None when
+    pybullet is missing or ``count`` is 0."""
+    import numpy as np
+    import torch
+
+    from dcgrasp_ros.core import metrics
+    if count < 1 or not metrics.pybullet_available():
+        return None
+    t0 = time.time()
+    rows = np.sort(rng.choice(len(c), size=count, replace=False))
+    faces = hand.faces.numpy()
+    disp = {}
+    for i in rows:
+        o = int(c.object_index[i])
+        mesh = object_mesh(o)
+        if mesh is None:
+            continue
+        with torch.no_grad():
+            out = hand(torch.as_tensor(c.translation[i:i + 1]), torch.as_tensor(c.pose[i:i + 1]),
+                       torch.as_tensor(c.shape[i:i + 1]))
+        ctx = metrics.ObjectContext(c.object_points[o], c.object_normals[o], mesh)
+        d = metrics.simulation_displacement_cm(out.vertices[0].numpy(), faces, ctx)
+        if d is not None:
+            disp.setdefault(c.GRASP_TYPES[int(c.grasp_type[i])], []).append(d)
+    per_type = {}
+    for t in c.GRASP_TYPES:
+        v = np.asarray(disp.get(t, []))
+        if len(v):
+            per_type[t] = {'n': int(len(v)), 'median': float(np.median(v)),
+                           'lt2': float((v < 2).mean()), 'lt5': float((v < 5).mean())}
+    alls = np.concatenate([np.asarray(v) for v in disp.values()]) if disp else np.zeros(0)
+    if len(alls):
+        per_type['all'] = {'n': int(len(alls)), 'median': float(np.median(alls)),
+                           'lt2': float((alls < 2).mean()), 'lt5': float((alls < 5).mean())}
+    return {'n': int(len(alls)), 'seconds': time.time() - t0, 'per_type': per_type}
