@@ -50,6 +50,8 @@ __all__ = ['CORPUS_FORMAT_VERSION', 'PRESETS', 'CorpusPreset', 'CorpusArrays', '
 
 CORPUS_FORMAT_VERSION = 1
 MANIFEST = 'manifest.json'
+WORKER_SHARDS = 6
+"""Shards a worker process builds before it is replaced by a fresh one."""
 
 
 @dataclass(frozen=True)
@@ -332,7 +334,10 @@ def build_corpus(out_dir, preset: str | CorpusPreset = 'smoke', seed: int = 0,
             torch.set_num_threads(threads)
     else:
         import multiprocessing as mp
-        with mp.get_context('spawn').Pool(int(workers)) as pool:
+        # fresh worker processes every few shards: on this machine a long-lived worker's shard
+        # time grew from ~60 s to ~90 s over half an hour of building
+        with mp.get_context('spawn').Pool(int(workers),
+                                          maxtasksperchild=WORKER_SHARDS) as pool:
             for s, arrays, _ in pool.imap_unordered(_build_shard_job, jobs):
                 finish_shard(s, arrays)
                 bar.update(1)
