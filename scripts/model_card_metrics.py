@@ -17,7 +17,7 @@ import re
 import sys
 from pathlib import Path
 
-from dcgrasp_ros.core.benchmark_report import (PAPER_GROUP, load_paper_tables, paper_row,
+from dcgrasp_ros.core.benchmark_report import (PAPER_GROUP, fmt, load_paper_tables, paper_row,
                                                update_benchmarks_md)
 
 GROUPS = {'training_like': 'mug, can, smartphone', 'unseen': 'apple, doorknob, torus'}
@@ -26,15 +26,6 @@ COLUMNS = (('pen_pct', 'Pen 1 cm [%]', False), ('pen_5mm_pct', 'Pen 5 mm [%]', F
            ('max_pen_mm', 'max pen. [mm]', False), ('fcon_pct', 'F-Con 1 cm [%]', False),
            ('fcon_5mm_pct', 'F-Con 5 mm [%]', False), ('r_dist_mm', 'r-Dist [mm]', True),
            ('angle_deg', 'Angle [deg]', True))
-
-
-def _cell(stats: dict | None, with_std: bool) -> str:
-    if not stats or stats.get('mean') is None:
-        return '–'
-    text = f'{stats["mean"]:.2f}'
-    if with_std and stats.get('std') is not None:
-        text += f' ({stats["std"]:.2f})'
-    return text
 
 
 def _all_rows(result: dict) -> dict:
@@ -60,7 +51,10 @@ def model_card_text(result: dict) -> str:
              '|---|---|' + '---:|' * len(COLUMNS)]
     for group, rows in _all_rows(result).items():
         for stage, title in STAGES.items():
-            cells = [_cell(rows.get(stage, {}).get(k), std) for k, _, std in COLUMNS]
+            cells = []
+            for key, _, with_std in COLUMNS:
+                cell = rows.get(stage, {}).get(key)
+                cells.append(fmt(cell if with_std or not cell else {'mean': cell.get('mean')}))
             lines.append(f'| {GROUPS.get(group, group)} | {title} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
@@ -75,11 +69,11 @@ def readme_text(result: dict, paper: dict) -> str:
         row = paper_row(paper, 'table1', PAPER_GROUP[group], 'All', stage) or {}
         return (row.get(key) or {}).get('mean')
 
-    def fmt(x, unit, nd=1):
+    def num(x, unit, nd=1):
         return '–' if x is None else f'{x:.{nd}f}{unit}'
 
     def pair(g, stage, key, unit, nd=1):
-        return fmt(ours(g, stage, key), unit, nd), fmt(theirs(g, stage, key), unit, nd)
+        return num(ours(g, stage, key), unit, nd), num(theirs(g, stage, key), unit, nd)
     lines = [f'| | training-like objects ({GROUPS["training_like"]}) | unseen objects '
              f'({GROUPS["unseen"]}) |', '|---|---|---|']
     pen, fcon, dist = ['Pen (1 cm), Init → GE-opt'], ['F-Con (1 cm), GE-opt'], \

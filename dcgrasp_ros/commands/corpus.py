@@ -248,14 +248,12 @@ def simulate_subset(c, hand, object_mesh, count: int, rng) -> dict | None:
         d = metrics.simulation_displacement_cm(out.vertices[0].numpy(), faces, ctx)
         if d is not None:
             disp.setdefault(c.GRASP_TYPES[int(c.grasp_type[i])], []).append(d)
-    per_type = {}
-    for t in c.GRASP_TYPES:
-        v = np.asarray(disp.get(t, []))
-        if len(v):
-            per_type[t] = {'n': int(len(v)), 'median': float(np.median(v)),
-                           'lt2': float((v < 2).mean()), 'lt5': float((v < 5).mean())}
-    alls = np.concatenate([np.asarray(v) for v in disp.values()]) if disp else np.zeros(0)
-    if len(alls):
-        per_type['all'] = {'n': int(len(alls)), 'median': float(np.median(alls)),
-                           'lt2': float((alls < 2).mean()), 'lt5': float((alls < 5).mean())}
-    return {'n': int(len(alls)), 'seconds': time.time() - t0, 'per_type': per_type}
+    def stats(v):
+        v = np.asarray(v, np.float64)
+        return {'n': int(len(v)), 'median': float(np.median(v)),
+                'lt2': float((v < 2).mean()), 'lt5': float((v < 5).mean())}
+    per_type = {t: stats(disp[t]) for t in c.GRASP_TYPES if disp.get(t)}
+    alls = [d for t in c.GRASP_TYPES for d in disp.get(t, [])]
+    if alls:
+        per_type['all'] = stats(alls)
+    return {'n': len(alls), 'seconds': time.time() - t0, 'per_type': per_type}

@@ -333,8 +333,6 @@ def rng_for(seed: int, *names) -> np.random.Generator:
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, stream_seed(seed, *names)])
 
 
-
-
 def describe_checkpoint(path: Optional[str]) -> dict:
     """Path and sha256 of every file of a checkpoint directory (or file)."""
     if path is None:

@@ -267,20 +267,17 @@ def intersection_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch
 
 
 def _object_points_in_hand(v: np.ndarray, f: np.ndarray, obj: ObjectContext,
-                           hand=None) -> np.ndarray:
-    """Depths (m) of the object points lying inside the closed hand mesh. ``hand``: a
-    ``MeshDistance`` of it, or a callable returning one (built only when some object point
-    lies in the hand's bounding box)."""
+                           hand: Optional[geometry.MeshDistance] = None):
+    """Depths (m) of the object points lying inside the closed hand mesh, and the hand's
+    ``MeshDistance`` (``hand`` if given, else built only when some object point lies in the
+    hand's bounding box; None when none does)."""
     pts = obj.points
     pts = pts[((pts >= v.min(0)) & (pts <= v.max(0))).all(1)]
     if not pts.shape[0]:
-        return np.zeros(0)
-    if hand is None:
-        hand = hand_distance(v, f)
-    elif not isinstance(hand, geometry.MeshDistance):
-        hand = hand()
+        return np.zeros(0), hand
+    hand = hand if hand is not None else hand_distance(v, f)
     d = hand(pts)[0]
-    return -d[d < 0.0]
+    return -d[d < 0.0], hand
 
 
 # ------------------------------------------------------------------ simulation
@@ -428,13 +425,7 @@ def evaluate_grasps(hand_vertices, hand_faces, obj: Union[ObjectContext, dict], 
     out = []
     for i in range(n):
         depth_v = np.clip(-sd[i], 0.0, None)                          # (S,) hand vertices inside
-        cache = []                                                     # the hand's MeshDistance,
-
-        def hand(vi=v[i]):                                             # built on first use
-            if not cache:
-                cache.append(hand_distance(vi, f))
-            return cache[0]
-        depth_o = _object_points_in_hand(v[i], f, obj, hand)          # object points inside hand
+        depth_o, hand = _object_points_in_hand(v[i], f, obj)          # object points inside hand
         max_pen = max(float(depth_v.max()), float(depth_o.max()) if depth_o.size else 0.0)
         pen_v = depth_v[depth_v > 0]
         min_d = float(sd[i].min())
@@ -451,8 +442,7 @@ def evaluate_grasps(hand_vertices, hand_faces, obj: Union[ObjectContext, dict], 
         if a_err is not None:
             m.angle_deg = float(a_err[i])
         if config.compute_volume:
-            m.intersection_volume_cm3 = intersection_volume_cm3(v[i], f, obj, config.volume_pitch_m,
-                                                                hand())
+            m.intersection_volume_cm3 = intersection_volume_cm3(v[i], f, obj, config.volume_pitch_m, hand)
         if config.simulate:
             m.sim_displacement_cm = simulation_displacement_cm(v[i], f, obj, config)
         out.append(m)

@@ -578,7 +578,6 @@ class GraspSynthesizer:
         local = torch.einsum('jab,Bjb->Bja', self.frames[1:], anat)
         verts, joints = skin(t, R, local)
         starts, ends = self._capsules(joints, verts, seg_r)
-        B = t.shape[0]
         d = _capsule_distance(pts[None], starts, ends).amin(1)          # (B, P)
         idx = d.topk(K, dim=1, largest=False).indices                    # (B, K)
         return pts[idx]
