@@ -99,6 +99,10 @@ dcgrasp:
     # high above the plane (table_clearance), when any does. Accepted: number in [-0.1, 0.1]
     # m.
     min_table_clearance_m: -0.005
+    # Robot hand the human grasps are retargeted to and refined for: 'none' (default),
+    # 'allegro_right', 'fourier_right', or a path to a URDF (core.robot). Accepted: a
+    # non-empty path string.
+    robot_hand: 'none'
     # --- Nested configs (e.g. core.refinement.RefinementConfig, paper Sec. 3.3)
     refinement:
       # Maximum optimiser steps per call (the batch stops early once every candidate has

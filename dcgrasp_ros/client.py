@@ -15,7 +15,7 @@ object). Exit status 0 on an ``ok`` result, 1 on an ``error`` result, 2 on a tim
 
 ``--view``: what a robot's depth camera would send instead of the whole surface. The mesh
 stands on a table (the plane z = 0 of its file frame, lowest point on it) and a virtual depth
-camera (``core.evaluation.camera``: 320 x 240 pixels over 60 deg, ray cast) looks at its
+camera (``core.geometry.camera``: 320 x 240 pixels over 60 deg, ray cast) looks at its
 bounding-box centre from ``--view-distance`` at ``ELEV_DEG`` above the table. The client publishes
 that single-view cloud (no normals) in the camera's optical frame (``camera_optical_frame``)
 and sends the request with ``viewpoint`` [0, 0, 0] (the sensor at the frame origin) and the
@@ -115,7 +115,7 @@ def render_table_view(mesh, elevation_deg: float, rng: np.random.Generator, *,
     the table points, the only randomness). Raises ValueError for a setting out of range or
     a view that sees fewer than ``MIN_POINTS`` object points."""
     from dcgrasp_ros.core.common.checks import MIN_POINTS
-    from dcgrasp_ros.core.evaluation.camera import orbit_pose, render_view
+    from dcgrasp_ros.core.geometry.camera import orbit_pose, render_view
     from dcgrasp_ros.core.evaluation.single_view import TABLE_WORLD, resting_pose
     if not 0.0 <= float(elevation_deg) <= 89.0:
         raise ValueError(f'--view {elevation_deg}: expected an elevation in [0, 89] degrees')

@@ -115,6 +115,8 @@ def _property(info) -> dict:
         return {'description': desc, 'type': 'array',
                 'items': {'type': 'number', **_number_bounds(info)},
                 'minItems': info.length, 'maxItems': info.length}
+    if info.kind == 'str' and info.choices:
+        return {'description': desc, 'type': 'string', 'enum': list(info.choices)}
     raise TypeError(f'GraspRequest.{info.name}: kind {info.kind!r} has no JSON form')
 
 

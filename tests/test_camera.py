@@ -1,9 +1,9 @@
-"""The virtual depth camera (core.evaluation.camera): known answers."""
+"""The virtual depth camera (core.geometry.camera): known answers."""
 import numpy as np
 import pytest
 import trimesh
 
-from dcgrasp_ros.core.evaluation.camera import (Intrinsics, look_at, orbit_pose, plane_in_camera,
+from dcgrasp_ros.core.geometry.camera import (Intrinsics, look_at, orbit_pose, plane_in_camera,
                                                 render_view)
 
 

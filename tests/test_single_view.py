@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from dcgrasp_ros.core.diffusion.checkpoint import SHIPPED_CHECKPOINT, resolve_checkpoint
-from dcgrasp_ros.core.evaluation.camera import plane_in_camera
+from dcgrasp_ros.core.geometry.camera import plane_in_camera
 from dcgrasp_ros.core.evaluation.markdown import single_view_markdown
 from dcgrasp_ros.core.evaluation.pipelines import PipelineSet
 from dcgrasp_ros.core.evaluation.single_view import (FULL_SURFACE, TABLE_WORLD, Condition, FrameEvaluator,

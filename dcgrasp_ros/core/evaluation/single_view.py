@@ -44,7 +44,7 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from dcgrasp_ros.core.evaluation.camera import DepthView, Intrinsics, orbit_pose, plane_in_camera, render_view
+from dcgrasp_ros.core.geometry.camera import DepthView, Intrinsics, orbit_pose, plane_in_camera, render_view
 from dcgrasp_ros.core.evaluation.clouds import EvalCloud, eval_cloud
 from dcgrasp_ros.core.evaluation.eval_objects import EVAL_OBJECTS, TRAINING_LIKE, UNSEEN
 from dcgrasp_ros.core.evaluation.plan import BenchmarkConfig, ControlSampling, Controls, Job, rng_for, \

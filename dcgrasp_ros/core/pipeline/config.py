@@ -21,7 +21,7 @@ from dcgrasp_ros.core.refinement.config import RefinementConfig
 
 __all__ = ['GraspRequest', 'PipelineConfig', 'DEFAULT_CHECKPOINT', 'NO_CHECKPOINT', 'ROOT_DISTANCE_RANGE',
            'SAMPLED_ROOT_DISTANCE_RANGE', 'MAX_ABS_BETA', 'MAX_SAMPLES', 'MIN_DIRECTION_NORM',
-           'SUPPORT_PLANE_AUTO']
+           'SUPPORT_PLANE_AUTO', 'HAND_SIDES']
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 """The shipped diffusion checkpoint (used when ``PipelineConfig.checkpoint`` is None); the
@@ -36,6 +36,8 @@ MAX_SAMPLES = 64
 PRE_GRASP_RETREAT_RANGE = (0.0, 0.3)
 """Accepted pre-grasp retreat distances, metres (``PipelineConfig.pre_grasp_retreat_m``)."""
 SUPPORT_PLANE_AUTO = 'auto'
+HAND_SIDES = ('right', 'left')
+"""Accepted ``GraspRequest.hand_side`` values."""
 """``GraspRequest.support_plane`` value that asks for the plane to be detected."""
 MIN_DIRECTION_NORM = 1e-9
 """A requested direction shorter than this is refused (it has no direction to normalise)."""
@@ -52,6 +54,7 @@ class GraspRequest:
     * ``num_samples`` in 1..64; ``seed``: int >= 0 (None: a fresh seed, recorded).
     * ``viewpoint (3,)`` metres or None; ``support_plane``: ``[a, b, c, d]`` (normalised to a
       unit normal), ``'auto'`` or None (see ``core.pipeline.scene``).
+    * ``hand_side``: 'right' (default) or 'left' (``core.pipeline.handedness``).
     """
 
     direction: Any = setting(None, kind='vector', length=3, description="""
@@ -78,6 +81,9 @@ class GraspRequest:
         (a, b, c) pointing away from the table (normalised by the node); or 'auto': detected
         from the cloud. Its points are dropped from the object and every grasp keeps the hand
         and a forearm above it. Absent: no table.""")
+    hand_side: str = setting('right', choices=HAND_SIDES, description="""
+        Which hand grasps: 'right' (default) or 'left' (the mirror image of a right grasp on
+        the mirrored object, with left-hand joints, keypoints, mesh and wrist frame).""")
 
     def __post_init__(self):
         validate(self)
@@ -150,6 +156,9 @@ class PipelineConfig:
     min_table_clearance_m: float = setting(-0.005, low=-0.1, high=0.1, unit='m', description="""
         With a support plane, the best grasp is one whose hand and forearm stay at least this
         high above the plane (table_clearance), when any does.""")
+    robot_hand: str = setting('none', kind='path', description="""
+        Robot hand the human grasps are retargeted to and refined for: 'none' (default),
+        'allegro_right', 'fourier_right', or a path to a URDF (core.robot).""")
 
     def __post_init__(self):
         validate(self)

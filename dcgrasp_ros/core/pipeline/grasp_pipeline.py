@@ -60,6 +60,7 @@ from dcgrasp_ros.core.pipeline.config import (
     PipelineConfig,
 )
 from dcgrasp_ros.core.pipeline.pregrasp import PreGrasp, pre_grasps
+from dcgrasp_ros.core.pipeline.selection import select_best
 from dcgrasp_ros.core.pipeline.scene import (
     NO_SCENE,
     Scene,
@@ -76,6 +77,7 @@ from dcgrasp_ros.core.pipeline.preprocess import (
     request_seed,
 )
 from dcgrasp_ros.core.refinement.config import RefinementConfig
+from dcgrasp_ros.core.robot.grasps import RobotGrasps
 from dcgrasp_ros.core.refinement.refine import RefinementResult, refine
 
 __all__ = ['GraspRequest', 'PipelineConfig', 'GraspResult', 'GraspPipeline', 'GraspQuality',
@@ -177,31 +179,13 @@ class GraspResult:
     table_clearance: np.ndarray | None = None
     """(N,) lowest signed height of hand and forearm above the support plane, metres (NaN:
     no plane)."""
+    robot: RobotGrasps | None = None
+    """The robot-hand grasps (``PipelineConfig.robot_hand``; ``core.robot.grasps``), or None."""
+    hand_side: str = 'right'
+    """'right' or 'left' (``GraspRequest.hand_side``)."""
     warnings: list = field(default_factory=list)
     """Problems of the request the grasps could not fix, e.g. a direction that only reaches
     the object through the table (``<code>: <text>`` strings)."""
-
-
-def select_best(metrics: list[GraspQuality], tau_col: float, table_clearance=None,
-                min_clearance_m: float = -0.005) -> int:
-    """Best grasp: lowest penetration beyond ``tau_col`` (``max(max_penetration_m - tau_col,
-    0)``), ties (e.g. every clean grasp) broken by the lowest weighted profile error; a grasp
-    without contact ranks after those with contact at equal penetration. With a support plane
-    (``table_clearance (N,)`` metres, see :mod:`.scene`), grasps whose hand and forearm stay
-    at least ``min_clearance_m`` above it come first; when none does, the one that reaches
-    least far below it."""
-    def key(i):
-        m = metrics[i]
-        excess = max(float(m.max_penetration_m) - tau_col, 0.0)
-        err = float(m.profile_error_m)
-        rank = (round(excess, 6), 0 if m.in_contact else 1,
-                err if math.isfinite(err) else math.inf, i)
-        if table_clearance is None:
-            return rank
-        c = float(table_clearance[i])
-        below = 0.0 if c >= min_clearance_m else (min_clearance_m - c if math.isfinite(c) else math.inf)
-        return (round(below, 6),) + rank
-    return min(range(len(metrics)), key=key)
 
 
 def _np32(x: torch.Tensor) -> np.ndarray:
@@ -274,6 +258,10 @@ class GraspPipeline:
         ``progress(stage, fraction)`` is called at the start of every stage (see
         ``common.progress.STAGES``), after every DDIM step and every refinement iteration; a
         ``common.progress.Cancelled`` raised by it stops the request and propagates."""
+        if isinstance(request, GraspRequest) and request.hand_side == 'left':
+            from dcgrasp_ros.core.pipeline.handedness import generate_left
+            return generate_left(self, points, normals, request, progress=progress,
+                                 _refine_iterations=_refine_iterations)
         threads = torch.get_num_threads()
         n = self.config.cpu_threads
         limit = n > 0 and self.device.type == 'cpu' and n != threads
