@@ -100,8 +100,8 @@ dcgrasp:
     # m.
     min_table_clearance_m: -0.005
     # Robot hand the human grasps are retargeted to and refined for: 'none' (default),
-    # 'allegro_right', 'fourier_right', or a path to a URDF (core.robot). Accepted: a
-    # non-empty path string.
+    # 'allegro_right', 'fourier_right', or a path to a URDF (core.robot). [read-only]
+    # Accepted: a non-empty path string.
     robot_hand: 'none'
     # --- Nested configs (e.g. core.refinement.RefinementConfig, paper Sec. 3.3)
     refinement:

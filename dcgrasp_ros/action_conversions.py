@@ -21,7 +21,8 @@ from std_msgs.msg import Header
 from dcgrasp_interfaces.action import GenerateGrasps
 from dcgrasp_interfaces.msg import Grasp
 
-from dcgrasp_ros.conversions import axis_angle_to_quaternion, joint_position_names
+from dcgrasp_ros.conversions import (axis_angle_to_quaternion, convention_arrays, hand_side,
+                                     joint_position_names, matrix_quaternions)
 from dcgrasp_ros.pointcloud import as_time
 from dcgrasp_ros.requests import RequestError
 
@@ -76,22 +77,11 @@ def _scene(goal) -> dict:
                               SUPPORT_PLANE_AUTO if mode == G.SUPPORT_PLANE_AUTO else None)}
 
 
-def _unsupported(goal) -> str | None:
-    """The first goal field this node cannot honour, or None."""
-    if goal.hand_side not in ('', 'right'):
-        return (f"field 'hand_side': {goal.hand_side[:40]!r} is not available; this node's "
-                "hand is a right hand ('' or 'right')")
-    return None
-
-
 def goal_to_request(goal, default_num_samples: int):
     """The validated core ``GraspRequest`` of a goal; zero / empty / -1 fields mean "sampled"
     or "the parameter" as the .action documents. :class:`RequestError` (code
     ``invalid_request``) naming the field otherwise, the same checks as the JSON path."""
     from dcgrasp_ros.core.pipeline.config import GraspRequest
-    problem = _unsupported(goal)
-    if problem is not None:
-        raise RequestError(problem)
     d = (goal.direction.x, goal.direction.y, goal.direction.z)
     controls = {
         'direction': None if d == (0.0, 0.0, 0.0) else np.asarray(d, np.float64),
@@ -99,6 +89,7 @@ def goal_to_request(goal, default_num_samples: int):
         'shape': None if len(goal.shape) == 0 else np.asarray(goal.shape, np.float64),
         'num_samples': int(goal.num_samples) or int(default_num_samples),
         'seed': None if goal.seed == -1 else int(goal.seed),
+        'hand_side': goal.hand_side or 'right',
         **_scene(goal),
     }
     try:
@@ -148,6 +139,38 @@ def _fill_metrics(g: Grasp, row: dict) -> None:
     g.metric_names, g.metric_values = names, values
 
 
+def _matrix_pose(T) -> Pose:
+    """A Pose of a 4x4 rigid transform."""
+    T = np.asarray(T, np.float64).reshape(1, 4, 4)
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = T[0, :3, 3].tolist()
+    o = p.orientation
+    o.x, o.y, o.z, o.w = matrix_quaternions(T)[0].tolist()
+    return p
+
+
+def _fill_conventions(g: Grasp, conventions: dict | None, length, i: int) -> None:
+    """The grasp's robot-convention wrist pose and hand length (when the result has them)."""
+    if conventions is not None:
+        g.wrist_pose_robot = _matrix_pose(conventions['wrist_pose_robot'][i])
+    g.hand_length_m = math.nan if length is None else float(np.asarray(length)[i])
+
+
+def _fill_robot(g: Grasp, robot, i: int) -> None:
+    """The grasp's robot-hand fields from ``RobotGrasps`` (left empty without one)."""
+    if robot is None:
+        return
+    g.robot_joint_names = [str(n) for n in robot.joint_names]
+    g.robot_joint_positions = np.asarray(robot.joint_positions, np.float64)[i].tolist()
+    g.robot_base_pose = _matrix_pose(np.asarray(robot.base_pose)[i])
+    g.robot_fingertips = [Point(x=float(a), y=float(b), z=float(c))
+                          for a, b, c in np.asarray(robot.fingertips, np.float64)[i]]
+    row = dict(robot.metrics[i]) if i < len(robot.metrics or ()) else {}
+    numeric = {k: float(v) for k, v in row.items()
+               if isinstance(v, (bool, np.bool_, int, float, np.integer, np.floating))}
+    g.robot_metric_names, g.robot_metric_values = list(numeric), list(numeric.values())
+
+
 def _grasp(result, i: int, hdr: Header, names: list[str]) -> Grasp:
     """Grasp ``i`` of a GraspResult as a typed message."""
     g = Grasp(index=i, wrist_pose=_pose(result.root[i], result.pose[i, 0]),
@@ -194,12 +217,21 @@ def result_message(result, hdr: Header, hand=None, num_cloud_points: int = 0,
     (``hdr``); ``node_timings``: ``queue_wait_s`` / ``node_total_s``."""
     from dcgrasp_ros.core.common.constants import KEYPOINT_NAMES
     names = joint_position_names(result, hand)
+    conventions = convention_arrays(result)
+    length, robot = getattr(result, 'hand_length_m', None), getattr(result, 'robot', None)
+    grasps = []
+    for i in range(len(result.translation)):
+        g = _grasp(result, i, hdr, names)
+        _fill_conventions(g, conventions, length, i)
+        _fill_robot(g, robot, i)
+        grasps.append(g)
     sampled = dict(result.sampled_controls or {})
     timings = {**dict(result.timings or {}), **dict(node_timings or {})}
     msg = R(header=hdr, status=R.STATUS_OK, error_code='', error='',
-            grasps=[_grasp(result, i, hdr, names) for i in range(len(result.translation))],
-            best_index=int(result.best_index), keypoint_names=list(KEYPOINT_NAMES),
+            grasps=grasps, best_index=int(result.best_index), keypoint_names=list(KEYPOINT_NAMES),
             hand_id=str(getattr(hand, 'hand_id', '') or ''), generator=str(result.generator),
+            hand_side=hand_side(result), robot_hand='' if robot is None else str(robot.hand),
+            robot_fingertip_names=[] if robot is None else [str(n) for n in robot.fingertip_names],
             num_cloud_points=int(num_cloud_points),
             sampled_root_distance=float(sampled.get('root_distance', 0.0)),
             sampled_shape=[float(x) for x in sampled.get('shape', ())],

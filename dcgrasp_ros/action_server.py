@@ -156,6 +156,9 @@ class GraspActionServer:
             if self.stopping.is_set():
                 raise RequestError(SHUTTING_DOWN[1], code=SHUTTING_DOWN[0])
             request = act.goal_to_request(goal, self._node.settings.num_samples)
+            problem = self._node.request_problem(request)
+            if problem is not None:
+                raise RequestError(problem)
             source = None
             if not act.goal_has_cloud(goal):
                 source = self._node.clouds.latest

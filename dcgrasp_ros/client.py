@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--request-id', default=None, help='default: a random id')
     p.add_argument('--hand-model', default='builtin',
                    help="hand model used to rebuild the meshes (the node's hand_model)")
+    p.add_argument('--hand-side', choices=('right', 'left'), default=None,
+                   help="which hand grasps (default: the node's, right); a left grasp is the "
+                        'mirror image of a right grasp on the mirrored object')
     p.add_argument('--no-render', action='store_true', help='skip grasp.png')
     _add_view_arguments(p)
     return p
@@ -152,6 +155,8 @@ def make_request(args, view: Optional[TableView] = None) -> dict:
         req['num_samples'] = args.num
     if args.seed is not None:
         req['seed'] = args.seed
+    if getattr(args, 'hand_side', None) is not None:
+        req['hand_side'] = args.hand_side
     if view is not None:
         req['viewpoint'] = [0.0, 0.0, 0.0]
         req['support_plane'] = 'auto' if args.support_plane_auto else view.support_plane.tolist()
@@ -209,23 +214,49 @@ def grasp_quality(metrics: dict):
                            for f in fields(GraspQuality)})
 
 
+def robot_npz_dict(result: dict) -> dict[str, np.ndarray]:
+    """The ``robot_*`` arrays of a ``grasp/result`` JSON's robot block (empty without one):
+    ``robot_hand``, ``robot_joint_names``, ``robot_joint_positions (N, J)``, ``robot_base_pose
+    (N, 4, 4)``, ``robot_fingertip_names``, ``robot_fingertips (N, T, 3)``. The robot mesh is not
+    in the JSON (``grasp/robot_marker`` carries the best one)."""
+    import torch
+
+    from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix, quaternion_to_axis_angle
+    robot, grasps = result.get('robot'), result.get('grasps') or []
+    if not robot or not all(isinstance(g.get('robot'), dict) for g in grasps):
+        return {}
+    blocks = [g['robot'] for g in grasps]
+    xyzw = np.asarray([b['base_pose']['orientation'] for b in blocks], np.float64)   # (N, 4)
+    T = np.tile(np.eye(4), (len(blocks), 1, 1))                                      # (N, 4, 4)
+    wxyz = torch.from_numpy(np.roll(xyzw, 1, axis=-1))
+    T[:, :3, :3] = axis_angle_to_matrix(quaternion_to_axis_angle(wxyz)).numpy()
+    T[:, :3, 3] = [b['base_pose']['position'] for b in blocks]
+    return {'robot_hand': np.asarray(robot['hand'], dtype=np.str_),
+            'robot_joint_names': np.asarray(robot['joint_names'], dtype=np.str_),
+            'robot_joint_positions': np.asarray([b['joint_positions'] for b in blocks], np.float32),
+            'robot_base_pose': T.astype(np.float32),
+            'robot_fingertip_names': np.asarray(robot['fingertip_names'], dtype=np.str_),
+            'robot_fingertips': np.asarray([b['fingertips'] for b in blocks], np.float32)}
+
+
 def result_to_npz_dict(result: dict, hand) -> dict[str, np.ndarray]:
     """The CLI's .npz arrays (``core.pipeline.to_npz_dict``) rebuilt from a ``grasp/result``
-    JSON: meshes from the hand model's forward pass, everything else from the JSON."""
-    import torch
+    JSON: meshes from the hand model's forward pass (the left hand model for a left result,
+    ``core.pipeline.handedness``), everything else from the JSON; ``robot_*`` from its robot
+    block (:func:`robot_npz_dict`)."""
     from dcgrasp_ros.conversions import pre_grasp_fields
+    from dcgrasp_ros.core.pipeline import handedness
     from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspResult, to_npz_dict
     grasps = result['grasps']
     if not grasps:
         raise ValueError('result has no grasps')
+    side = str(result.get('hand_side') or 'right')
 
     def stack(key, dtype=np.float32):
         return np.asarray([g[key] for g in grasps], dtype=dtype)
 
     def forward(t, p, s):
-        with torch.no_grad():
-            out = hand(torch.as_tensor(t, dtype=hand.dtype), torch.as_tensor(p, dtype=hand.dtype),
-                       torch.as_tensor(s, dtype=hand.dtype))
+        out = handedness.hand_forward(hand, t, p, s, side)
         return out.vertices.cpu().numpy().astype(np.float32)  # (N, S, 3) metres
 
     translation, pose, shape = stack('translation'), stack('pose'), stack('shape')
@@ -237,7 +268,7 @@ def result_to_npz_dict(result: dict, hand) -> dict[str, np.ndarray]:
     gr = GraspResult(
         hand_vertices=forward(translation, pose, shape),
         init_hand_vertices=forward(init_t, init_p, shape),
-        hand_faces=hand.faces.cpu().numpy().astype(np.int64),
+        hand_faces=handedness.hand_faces(hand, side),
         root=stack('root'), direction=stack('direction'), translation=translation, pose=pose,
         shape=shape, joint_positions=stack('joint_positions'), keypoints=stack('keypoints'),
         distance_profile=stack('distance_profile') if all('distance_profile' in g for g in grasps)
@@ -257,8 +288,9 @@ def result_to_npz_dict(result: dict, hand) -> dict[str, np.ndarray]:
         seed=int(result.get('seed') or 0),
         **pre_grasp_fields(grasps),
         hand_length_m=stack('hand_length_m') if all('hand_length_m' in g for g in grasps) else None,
+        hand_side=side,
     )
-    return to_npz_dict(gr)
+    return {**to_npz_dict(gr), **handedness.npz_fields(gr), **robot_npz_dict(result)}
 
 
 def write_outputs(out_dir: Path, result: dict, obj, hand, render: bool = True) -> list[Path]:
@@ -358,8 +390,11 @@ def _report(res: dict, args, out: Outgoing, log) -> int:
     if out.view is not None:
         paths += write_view(Path(args.out_dir), out.view, out.frame)
     if res.get('status') == 'ok':
-        log.info(f'{len(res["grasps"])} grasps, best #{res["best_index"]}, '
-                 f'{res["client_latency_s"]:.2f} s')
+        log.info(f'{len(res["grasps"])} {res.get("hand_side", "right")}-hand grasps, best '
+                 f'#{res["best_index"]}, {res["client_latency_s"]:.2f} s')
+        line = robot_line(res)
+        if line:
+            log.info(line)
         code = 0
     else:
         log.error(f'the node answered with an error: {res.get("error")}')
@@ -367,6 +402,23 @@ def _report(res: dict, args, out: Outgoing, log) -> int:
     for p in paths:
         print(p)
     return code
+
+
+def robot_line(res: dict) -> str | None:
+    """What the best grasp's robot hand looks like (None without a robot block)."""
+    robot, grasps = res.get('robot'), res.get('grasps') or []
+    best = int(res.get('best_index') or 0)
+    if not robot or best >= len(grasps) or not isinstance(grasps[best].get('robot'), dict):
+        return None
+    block = grasps[best]['robot']
+    m = block.get('metrics') or {}
+    pen, err = m.get('max_penetration_m'), m.get('fingertip_error_m')
+    joints = ', '.join(f'{n} {q:+.2f}' for n, q in zip(robot['joint_names'], block['joint_positions']))
+    return (f"robot hand {robot['hand']} (best grasp): penetration "
+            f"{'n/a' if pen is None else f'{1000 * pen:.1f} mm'}, fingertip error "
+            f"{'n/a' if err is None else f'{1000 * err:.1f} mm'}, fingertips within 5 mm "
+            f"{m.get('fingertips_in_contact', 'n/a')} of {len(robot['fingertip_names'])}; "
+            f'joints: {joints}')
 
 
 def _load(args) -> Optional[Outgoing]:

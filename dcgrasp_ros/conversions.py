@@ -159,30 +159,86 @@ def pre_grasp_fields(grasps: list[dict]) -> dict:
     return out
 
 
-def _hand_convention_dicts(result) -> list[dict]:
-    """Per grasp, the human-hand conventions (``core.hand.conventions``): ``keypoints_mediapipe``,
-    ``keypoints_wrist``, ``wrist_pose_robot`` (position + quaternion x, y, z, w) and
-    ``hand_length_m`` when the result has it; empty when the result lacks keypoints/pose/root."""
+def hand_side(result) -> str:
+    """'right' or 'left': the hand a result's grasps are for (``GraspResult.hand_side``)."""
+    return str(_get(result, 'hand_side') or 'right')
+
+
+def matrix_quaternions(T) -> np.ndarray:
+    """``T (N, 4, 4)`` (or ``(N, 3, 3)``) rigid transforms -> ``(N, 4)`` unit quaternions x, y,
+    z, w of their rotations (``core.common.rotation.matrix_to_quaternion``)."""
     import torch
 
     from dcgrasp_ros.core.common.rotation import matrix_to_quaternion
-    from dcgrasp_ros.core.hand.conventions import convention_arrays
+    R = torch.from_numpy(np.asarray(T, np.float64)[:, :3, :3].copy())      # (N, 3, 3)
+    return np.roll(matrix_to_quaternion(R).numpy(), -1, axis=-1)          # (N, 4) x, y, z, w
+
+
+def convention_arrays(result) -> dict | None:
+    """The human-hand conventions of a result's grasps for its hand side
+    (``core.pipeline.handedness.convention_arrays``), or None without keypoints/pose/root."""
+    from dcgrasp_ros.core.pipeline.handedness import convention_arrays as arrays
     kp, pose, root = (_np(_get(result, k)) for k in ('keypoints', 'pose', 'root'))
     if kp is None or pose is None or root is None:
+        return None
+    return arrays(kp, pose.reshape(len(root), -1, 3), root, hand_side(result))
+
+
+def _hand_convention_dicts(result) -> list[dict]:
+    """Per grasp, the human-hand conventions (``core.hand.conventions``; left hands:
+    ``core.pipeline.handedness``): ``keypoints_mediapipe``, ``keypoints_wrist``,
+    ``wrist_pose_robot`` (position + quaternion x, y, z, w) and ``hand_length_m`` when the
+    result has it; empty when the result lacks keypoints/pose/root."""
+    arrs = convention_arrays(result)
+    if arrs is None:
         return []
-    arrs = convention_arrays(kp, pose.reshape(len(root), -1, 3), root)
     T = arrs['wrist_pose_robot'].astype(np.float64)                       # (N, 4, 4)
-    wxyz = matrix_to_quaternion(torch.from_numpy(T[:, :3, :3])).numpy()   # (N, 4)
+    xyzw = matrix_quaternions(T)                                          # (N, 4)
     length = _np(_get(result, 'hand_length_m'))                           # (N,) or None
     out = []
-    for i in range(len(root)):
+    for i in range(len(T)):
         d = {'keypoints_mediapipe': arrs['keypoints_mediapipe'][i],
              'keypoints_wrist': arrs['keypoints_wrist'][i],
-             'wrist_pose_robot': {'position': T[i, :3, 3], 'orientation': np.roll(wxyz[i], -1)}}
+             'wrist_pose_robot': {'position': T[i, :3, 3], 'orientation': xyzw[i]}}
         if length is not None:
             d['hand_length_m'] = float(length[i])
         out.append(d)
     return out
+
+
+ROBOT_METRIC_KEYS = ('max_penetration_m', 'fingertips_in_contact', 'fingertip_error_m',
+                     'joint_limit_violation', 'refined')
+"""The robot-hand metrics of ``core.robot.grasps.RobotGrasps.metrics`` (others pass through)."""
+
+
+def robot_fields(result) -> dict | None:
+    """The result JSON's top-level ``robot`` object (what all grasps share: ``hand``,
+    ``joint_names``, ``fingertip_names``, ``mesh_kind``, ``timings``), or None without a robot
+    hand."""
+    robot = _get(result, 'robot')
+    if robot is None:
+        return None
+    return {'hand': str(robot.hand), 'joint_names': [str(n) for n in robot.joint_names],
+            'fingertip_names': [str(n) for n in robot.fingertip_names],
+            'mesh_kind': str(robot.mesh_kind),
+            'timings': {k: float(v) for k, v in dict(robot.timings or {}).items()}}
+
+
+def _robot_grasp_dicts(result) -> list[dict]:
+    """Per grasp, its ``robot`` object: ``joint_positions`` (order of ``robot.joint_names``),
+    ``base_pose`` (position, quaternion x, y, z, w), ``fingertips`` and ``metrics``; the mesh is
+    left out (``grasp/robot_marker`` and the npz carry it). Empty without a robot hand."""
+    robot = _get(result, 'robot')
+    if robot is None:
+        return []
+    T = np.asarray(robot.base_pose, np.float64)                           # (N, 4, 4)
+    xyzw = matrix_quaternions(T)                                          # (N, 4)
+    q, tips = _np(robot.joint_positions), _np(robot.fingertips)           # (N, J), (N, T, 3)
+    metrics = list(robot.metrics or [])
+    return [{'joint_positions': q[i],
+             'base_pose': {'position': T[i, :3, 3], 'orientation': xyzw[i]},
+             'fingertips': tips[i],
+             'metrics': dict(metrics[i]) if i < len(metrics) else {}} for i in range(len(T))]
 
 
 def _vector_or_none(x):
@@ -216,6 +272,7 @@ def _grasp_dicts(result) -> list[dict]:
     metrics = _get(result, 'metrics') or [{} for _ in range(len(translation))]
     clearance = _np(_get(result, 'table_clearance'))        # (N,) or None
     conventions = _hand_convention_dicts(result)
+    robot = _robot_grasp_dicts(result)
     grasps = []
     for i in range(len(translation)):
         m = _metrics_row(metrics[i]) if i < len(metrics) else {}
@@ -247,6 +304,8 @@ def _grasp_dicts(result) -> list[dict]:
             g['pre_grasp'] = pre
         if conventions:
             g.update(conventions[i])
+        if robot:
+            g['robot'] = robot[i]
         grasps.append(g)
     return grasps
 
@@ -262,8 +321,9 @@ def result_to_dict(result, *, request_id: str, frame_id: str, stamp, hand=None,
     """
     req = {}
     if request is not None:
-        for name in ('direction', 'root_distance', 'shape', 'num_samples', 'seed'):
+        for name in ('direction', 'root_distance', 'shape', 'num_samples', 'seed', 'hand_side'):
             req[name] = _get(request, name)
+        req['hand_side'] = req['hand_side'] or 'right'
     hand_joint_names = list(getattr(hand, 'joint_names', None) or _get(result, 'joint_names') or [])
     timings = {k: float(v) for k, v in dict(_get(result, 'timings') or {}).items()}
     timings.update({k: float(v) for k, v in dict(extra_timings or {}).items()})
@@ -287,6 +347,8 @@ def result_to_dict(result, *, request_id: str, frame_id: str, stamp, hand=None,
         'sampled_controls': dict(_get(result, 'sampled_controls') or {}),
         'grasps': _grasp_dicts(result),
         'timings': timings,
+        'hand_side': hand_side(result),
+        'robot': robot_fields(result),
         **scene_fields(result),
     }
     try:
@@ -406,7 +468,60 @@ def result_to_wrist_pose(result, frame_id: str, stamp, index: int | None = None)
     return msg
 
 
+ROBOT_COLOR = (0.55, 0.58, 0.62, 0.95)
+
+
+def _robot_of(result):
+    """The result's ``RobotGrasps``; ValueError when it has none (no robot hand configured)."""
+    robot = _get(result, 'robot')
+    if robot is None:
+        raise ValueError('result.robot: the result has no robot-hand grasps (the robot_hand '
+                         "parameter is 'none')")
+    return robot
+
+
+def result_to_robot_joint_state(result, frame_id: str, stamp,
+                                index: int | None = None) -> JointState:
+    """JointState of grasp ``index``'s robot hand (default: the best grasp): the URDF names of
+    the actuated joints and their positions (radians; metres for prismatic joints)."""
+    robot = _robot_of(result)
+    i = best_index(result) if index is None else index
+    msg = JointState()
+    msg.header = _header(frame_id, stamp)
+    msg.name = [str(n) for n in robot.joint_names]
+    msg.position = _np(robot.joint_positions)[i].astype(np.float64).tolist()
+    return msg
+
+
+def result_to_robot_marker(result, frame_id: str, stamp, index: int | None = None,
+                           marker_id: int = 0, ns: str = f'{MARKER_NS}_robot') -> Marker:
+    """TRIANGLE_LIST marker of grasp ``index``'s posed robot hand (its merged ``mesh_kind``
+    mesh), metres, cloud frame (default: the best grasp)."""
+    robot = _robot_of(result)
+    i = best_index(result) if index is None else index
+    vertices = _np(robot.vertices)[i]                                    # (V, 3) metres
+    return result_to_marker(result, frame_id, stamp, index=i, marker_id=marker_id,
+                            color=ROBOT_COLOR, ns=ns,
+                            points=_triangle_points(vertices, _np(robot.faces).astype(np.int64)))
+
+
+def result_to_robot_base_pose(result, frame_id: str, stamp,
+                              index: int | None = None) -> PoseStamped:
+    """Pose of grasp ``index``'s URDF root link (default: the best grasp)."""
+    robot = _robot_of(result)
+    i = best_index(result) if index is None else index
+    T = np.asarray(robot.base_pose, np.float64)[i:i + 1]                 # (1, 4, 4)
+    msg = PoseStamped()
+    msg.header = _header(frame_id, stamp)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = T[0, :3, 3].tolist()
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = matrix_quaternions(T)[0].tolist()
+    return msg
+
+
 __all__ = [
+    'result_to_robot_joint_state', 'result_to_robot_marker', 'result_to_robot_base_pose',
+    'robot_fields', 'hand_side', 'convention_arrays', 'matrix_quaternions', 'ROBOT_METRIC_KEYS',
     'pointcloud2_to_arrays', 'arrays_to_pointcloud2', 'load_schema', 'schema_dirs',
     'result_to_dict', 'error_result_dict', 'dumps', 'result_to_joint_state',
     'result_to_marker', 'result_to_marker_array', 'result_to_markers', 'result_to_wrist_pose',

@@ -10,7 +10,9 @@ Topics (all relative, so namespaces and remapping work):
   ``grasp/joint_states`` (JointState of the best grasp), ``grasp/marker`` (Marker
   TRIANGLE_LIST of the best hand), ``grasp/markers`` (MarkerArray of all samples, DELETEALL
   first) and ``grasp/wrist_pose`` (PoseStamped), all in the cloud's frame with the cloud's
-  stamp. Order per answered request: joint_states, wrist_pose, result, then the two mesh
+  stamp; with a robot hand (parameter ``robot_hand`` not 'none') also
+  ``grasp/robot_joint_states`` (URDF joint names), ``grasp/robot_base_pose`` and
+  ``grasp/robot_marker`` of the best grasp's robot hand. Order per answered request: joint_states, wrist_pose, result, then the two mesh
   topics (built on their own thread; transient-local, like joint_states and wrist_pose);
 - publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): model, device, queue
   depth, last latency, counts of ok, error and busy results.
@@ -86,7 +88,7 @@ class GraspNode(Node):
         self.threads_stopped: bool | None = None
         """After destroy_node: whether every request thread ended (None before)."""
         self.clouds = CloudCache(self.get_logger())
-        self.out = GraspPublishers(self, self.hand)
+        self.out = GraspPublishers(self, self.hand, robot=settings.robot_hand != 'none')
         self.worker = QueueThread('dcgrasp-worker', self._process, self._worker_failed,
                                   maxsize=settings.queue_length)
         self.intake = QueueThread('dcgrasp-intake', self._intake, self._intake_failed,
@@ -160,6 +162,16 @@ class GraspNode(Node):
                     f'{max_age:g}; republish the cloud or raise max_cloud_age_s', 'stale_cloud')
         return None
 
+    def request_problem(self, request) -> str | None:
+        """Why this node cannot serve a valid request, or None: a left hand while a robot hand
+        is configured (``core.pipeline.handedness.check_robot_hand``)."""
+        from dcgrasp_ros.core.pipeline.handedness import check_robot_hand
+        try:
+            check_robot_hand(self.settings.robot_hand, getattr(request, 'hand_side', 'right'))
+        except ValueError as exc:
+            return f"field 'hand_side': {exc}"
+        return None
+
     def on_request(self, msg: String) -> None:
         """Executor thread, O(1): hand the text to the intake thread (busy when its queue is
         full, shutting_down once stopping). Never raises."""
@@ -190,6 +202,10 @@ class GraspNode(Node):
                                                     settings.max_request_bytes)
         except conv.RequestError as exc:
             self.answer_error(exc.request_id, str(exc), exc.code)
+            return
+        problem = self.request_problem(request)
+        if problem is not None:
+            self.answer_error(rid, problem, 'invalid_request')
             return
         cloud = self.clouds.latest
         problem = self.cloud_problem(cloud, received)

@@ -90,8 +90,9 @@ class NodeConfig:
 
 
 READ_ONLY = frozenset({'checkpoint', 'hand_model', 'device', 'dtype', 'queue_length',
-                       'request_backlog', 'qos.reliability', 'qos.depth'})
-"""Parameters fixed after start-up (the pipeline or the subscriptions use them)."""
+                       'request_backlog', 'qos.reliability', 'qos.depth', 'robot_hand'})
+"""Parameters fixed after start-up (the pipeline, the subscriptions or the publishers use
+them: ``robot_hand`` decides whether the grasp/robot_* topics exist)."""
 
 
 @dataclass(frozen=True)
@@ -204,6 +205,11 @@ class NodeSettings:
     """The flat parameter values these settings were built from."""
     viewpoint_mode: str = 'frame_origin'
     viewpoint: tuple = (0.0, 0.0, 0.0)
+
+    @property
+    def robot_hand(self) -> str:
+        """The pipeline's robot hand ('none', a shipped hand's name or a URDF path)."""
+        return str(getattr(self.pipeline, 'robot_hand', 'none') or 'none')
 
     def default_viewpoint(self):
         """The viewpoint (3,) of a request that gives none, or None (``viewpoint_mode``)."""

@@ -168,11 +168,23 @@ class QueueThread:
 class GraspPublishers:
     """The node's output topics. The result, joint state and wrist pose are published by the
     caller's thread; the meshes (about 9k triangle corners per grasp) are built and published
-    on their own thread, so that they delay neither the result nor the next request."""
+    on their own thread, so that they delay neither the result nor the next request.
 
-    def __init__(self, node: Node, hand):
+    ``robot``: a robot hand is configured, so ``grasp/robot_joint_states``,
+    ``grasp/robot_base_pose`` (with the joint state) and ``grasp/robot_marker`` (with the
+    meshes) are created too, transient-local like the others, and published for every result
+    that carries robot-hand grasps (``GraspResult.robot``)."""
+
+    def __init__(self, node: Node, hand, robot: bool = False):
         self._node, self._hand = node, hand
         latched = qos_profile(True, 1, latched=True)
+        self.robot_joint_pub = self.robot_marker_pub = self.robot_base_pub = None
+        if robot:
+            self.robot_joint_pub = node.create_publisher(JointState, 'grasp/robot_joint_states',
+                                                         latched)
+            self.robot_marker_pub = node.create_publisher(Marker, 'grasp/robot_marker', latched)
+            self.robot_base_pub = node.create_publisher(PoseStamped, 'grasp/robot_base_pose',
+                                                        latched)
         self.result_pub = node.create_publisher(String, 'grasp/result', KEEP_ALL)
         self.joint_pub = node.create_publisher(JointState, 'grasp/joint_states', latched)
         self.marker_pub = node.create_publisher(Marker, 'grasp/marker', latched)
@@ -196,6 +208,12 @@ class GraspPublishers:
         """Joint state and wrist pose of the best grasp now; the meshes on the mesh thread."""
         self.joint_pub.publish(conv.result_to_joint_state(result, frame, stamp, self._hand))
         self.wrist_pub.publish(conv.result_to_wrist_pose(result, frame, stamp))
+        if self._has_robot(result):
+            self.robot_joint_pub.publish(conv.result_to_robot_joint_state(result, frame, stamp))
+            self.robot_base_pub.publish(conv.result_to_robot_base_pose(result, frame, stamp))
+
+    def _has_robot(self, result) -> bool:
+        return self.robot_joint_pub is not None and getattr(result, 'robot', None) is not None
 
     def meshes(self, result, frame: str, stamp) -> None:
         self._meshes.put((result, frame, stamp))  # an older pending one is dropped
@@ -205,6 +223,8 @@ class GraspPublishers:
         marker, markers = conv.result_to_markers(result, frame, stamp, self._hand)
         self.marker_pub.publish(marker)
         self.markers_pub.publish(markers)
+        if self._has_robot(result):
+            self.robot_marker_pub.publish(conv.result_to_robot_marker(result, frame, stamp))
 
     def _mesh_failed(self, item) -> None:
         if self._alive():

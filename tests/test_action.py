@@ -212,6 +212,35 @@ def test_a_goal_with_a_support_plane_and_a_viewpoint(client):
     assert any(w.startswith('direction_through_support_plane') for w in res.warnings), res.warnings
 
 
+def test_a_left_goal_is_the_mirror_of_the_right_goal_on_the_mirrored_cloud(client):
+    """hand_side 'left' on the cloud mirrored across x = 0 (and the direction mirrored): the
+    typed result is the mirror image of the right one (MANO left pose, left wrist frame)."""
+    pts, nrm = sphere(1500, seed=6, centre=(0.3, 0.05, 0.0))
+    pts[:, 1] *= 0.7                                          # not symmetric about x = 0
+    M = np.diag([-1.0, 1.0, 1.0])
+    results = {}
+    for side, sign in (('right', 1.0), ('left', -1.0)):
+        goal = GenerateGrasps.Goal(
+            cloud=conv.arrays_to_pointcloud2(pts * [sign, 1, 1], nrm * [sign, 1, 1], frame_id='cam'),
+            direction=Vector3(x=sign * 0.3, y=0.1, z=-1.0), root_distance=0.07, num_samples=2,
+            seed=9, hand_side=side)
+        status, res, _ = client.run(goal, timeout=60.0)
+        assert status == GoalStatus.STATUS_SUCCEEDED, (res.error_code, res.error)
+        assert res.hand_side == side and res.robot_hand == ''
+        results[side] = res
+    right, left = results['right'], results['left']
+    assert left.best_index == right.best_index
+    flip = np.tile([1.0, -1.0, -1.0], 16)
+    for r, g in zip(right.grasps, left.grasps):
+        np.testing.assert_allclose(g.mano_pose, np.asarray(r.mano_pose) * flip, atol=1e-6)
+        np.testing.assert_allclose(g.mano_translation, M @ np.asarray(r.mano_translation), atol=1e-6)
+        np.testing.assert_allclose(_position(g.wrist_pose_robot), M @ _position(r.wrist_pose_robot),
+                                   atol=1e-6)
+        assert g.max_penetration == pytest.approx(r.max_penetration, abs=1e-9)
+        assert g.hand_length_m == pytest.approx(r.hand_length_m) and g.hand_length_m > 0.1
+        assert list(g.robot_joint_names) == [] and list(g.robot_fingertips) == []
+
+
 def _wait_for_stage(client, feedback, stages, timeout=60.0):
     assert client.ros.spin_until(lambda: any(f.stage in stages for _, f in feedback), timeout), \
         [f.stage for _, f in feedback]
@@ -267,7 +296,7 @@ def test_a_queued_goal_is_canceled_without_running(client):
     (GenerateGrasps.Goal(support_plane_mode='given'), 'support_plane'),
     (GenerateGrasps.Goal(support_plane=[0.0, 0.0, 1.0, 0.0]), 'support_plane'),
     (GenerateGrasps.Goal(viewpoint=[0.0, 0.0]), 'viewpoint'),
-    (GenerateGrasps.Goal(hand_side='left'), 'hand_side'),
+    (GenerateGrasps.Goal(hand_side='up'), 'hand_side'),
 ], ids=['root_distance', 'shape', 'num_samples', 'seed', 'direction', 'support_plane_mode',
          'support_plane_without_mode', 'support_plane_values', 'viewpoint', 'hand_side'])
 def test_a_bad_goal_is_aborted_naming_the_field(client, goal, field):

@@ -400,3 +400,135 @@ def test_huge_float64_normals_are_normalised_without_overflow():
     nrm = np.tile([1e300, 1e300, 0.0], (40, 1))
     _, n = conv.pointcloud2_to_arrays(conv.arrays_to_pointcloud2(pts, nrm, dtype=np.float64))
     np.testing.assert_allclose(n, np.tile([2 ** -0.5, 2 ** -0.5, 0.0], (40, 1)))
+
+
+# ------------------------------------------------------------------ left hands, robot hands
+
+def _robot(n=3, best_rot=True):
+    """Hand-made RobotGrasps with known numbers: J = 4 joints, a 5-vertex mesh, 2 fingertips;
+    grasp 1's base rotated by +90 deg about z."""
+    from dcgrasp_ros.core.robot.grasps import RobotGrasps
+    rng = _rng()
+    base = np.tile(np.eye(4), (n, 1, 1))
+    base[1, :3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    base[:, :3, 3] = rng.normal(size=(n, 3))
+    return RobotGrasps(
+        hand='allegro_right', joint_names=('joint_0.0', 'joint_1.0', 'joint_2.0', 'joint_3.0'),
+        joint_positions=rng.uniform(-0.3, 1.2, size=(n, 4)), base_pose=base,
+        vertices=rng.normal(size=(n, 5, 3)), faces=np.array([[0, 1, 2], [2, 3, 4]]),
+        fingertip_names=('link_3.0_tip', 'link_15.0_tip'), fingertips=rng.normal(size=(n, 2, 3)),
+        metrics=[{'max_penetration_m': 0.001 * i, 'fingertips_in_contact': i, 'refined': True}
+                 for i in range(n)], timings={'retarget_s': 0.02, 'refine_s': 0.1})
+
+
+def test_robot_block_in_the_json_and_the_robot_messages():
+    res = _fake_result()
+    res.robot = _robot()
+    d = conv.result_to_dict(res, request_id='r', frame_id='obj', stamp=None, hand=HAND)
+    conv.validate_result(d)
+    assert d['robot'] == {'hand': 'allegro_right', 'joint_names': list(res.robot.joint_names),
+                          'fingertip_names': ['link_3.0_tip', 'link_15.0_tip'],
+                          'mesh_kind': 'collision', 'timings': {'retarget_s': 0.02, 'refine_s': 0.1}}
+    g = d['grasps'][1]['robot']
+    assert set(g) == {'joint_positions', 'base_pose', 'fingertips', 'metrics'}   # no mesh
+    np.testing.assert_allclose(g['joint_positions'], res.robot.joint_positions[1], atol=1e-6)
+    np.testing.assert_allclose(g['base_pose']['position'], res.robot.base_pose[1, :3, 3], atol=1e-6)
+    s = math.sqrt(0.5)
+    np.testing.assert_allclose(g['base_pose']['orientation'], [0, 0, s, s], atol=1e-6)
+    np.testing.assert_allclose(g['fingertips'], res.robot.fingertips[1], atol=1e-6)
+    assert g['metrics'] == {'max_penetration_m': 0.001, 'fingertips_in_contact': 1, 'refined': True}
+    assert 'vertices' not in conv.dumps(d)
+
+    js = conv.result_to_robot_joint_state(res, 'obj', {'sec': 2, 'nanosec': 0})
+    assert js.name == list(res.robot.joint_names) and js.header.frame_id == 'obj'
+    np.testing.assert_allclose(js.position, res.robot.joint_positions[1])       # best_index 1
+    mk = conv.result_to_robot_marker(res, 'obj', None)
+    assert mk.type == Marker.TRIANGLE_LIST and mk.ns == 'dcgrasp_robot'
+    tri = np.array([[p.x, p.y, p.z] for p in mk.points])
+    np.testing.assert_allclose(tri, res.robot.vertices[1][[0, 1, 2, 2, 3, 4]])
+    ps = conv.result_to_robot_base_pose(res, 'obj', None, index=1)
+    q = ps.pose.orientation
+    np.testing.assert_allclose([q.x, q.y, q.z, q.w], [0, 0, s, s], atol=1e-12)
+    np.testing.assert_allclose([ps.pose.position.x, ps.pose.position.y, ps.pose.position.z],
+                               res.robot.base_pose[1, :3, 3])
+
+
+def test_without_a_robot_hand_the_json_says_null_and_robot_messages_are_refused():
+    res = _fake_result()
+    d = conv.result_to_dict(res, request_id='r', frame_id='obj', stamp=None, hand=HAND)
+    conv.validate_result(d)
+    assert d['robot'] is None and all('robot' not in g for g in d['grasps'])
+    assert d['hand_side'] == 'right'
+    for make in (conv.result_to_robot_joint_state, conv.result_to_robot_marker,
+                 conv.result_to_robot_base_pose):
+        with pytest.raises(ValueError, match='result.robot'):
+            make(res, 'obj', None)
+
+
+def test_a_left_result_carries_the_left_conventions():
+    from dcgrasp_ros.core.pipeline.handedness import convention_arrays
+    res = _fake_result()
+    res.hand_side = 'left'
+    d = conv.result_to_dict(res, request_id='r', frame_id='obj', stamp=None, hand=HAND,
+                            request=SimpleNamespace(direction=None, root_distance=None, shape=None,
+                                                    num_samples=3, seed=None, hand_side='left'))
+    conv.validate_result(d)
+    assert d['hand_side'] == 'left' and d['requested']['hand_side'] == 'left'
+    left = convention_arrays(res.keypoints, res.pose, res.root, 'left')
+    right = convention_arrays(res.keypoints, res.pose, res.root, 'right')
+    for i, g in enumerate(d['grasps']):
+        np.testing.assert_allclose(g['keypoints_wrist'], left['keypoints_wrist'][i], atol=1e-6)
+        R = left['wrist_pose_robot'][i, :3, :3].astype(np.float64)
+        x, y, z, w = g['wrist_pose_robot']['orientation']
+        R_q = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(R_q, R, atol=1e-5)
+        assert not np.allclose(left['wrist_pose_robot'][i], right['wrist_pose_robot'][i], atol=1e-3)
+
+
+def _action_result(res):
+    """The extra GraspResult attributes result_message reads, on a _fake_result."""
+    from dataclasses import fields
+
+    from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspQuality
+    row = {f.name: 0.0 for f in fields(GraspQuality)}
+    res.metrics = [GraspQuality(**{**row, 'failed': False, 'converged': True, 'in_contact': True})
+                   for _ in res.metrics]
+    res.generator, res.seed, res.hand_length_m = 'placement', 7, np.array([0.18, 0.19, 0.2])
+    res.sampled_controls = {'shape': np.zeros(10)}
+    return res
+
+
+def test_the_action_result_carries_hand_side_conventions_and_robot_fields():
+    act = pytest.importorskip('dcgrasp_ros.action_conversions')
+    res = _action_result(_fake_result())
+    res.robot, res.hand_side = _robot(), 'right'
+    msg = act.result_message(res, act.header('obj'), HAND, 100)
+    assert (msg.hand_side, msg.robot_hand) == ('right', 'allegro_right')
+    assert list(msg.robot_fingertip_names) == ['link_3.0_tip', 'link_15.0_tip']
+    g = msg.grasps[1]
+    assert list(g.robot_joint_names) == list(res.robot.joint_names)
+    np.testing.assert_allclose(g.robot_joint_positions, res.robot.joint_positions[1])
+    s = math.sqrt(0.5)
+    o = g.robot_base_pose.orientation
+    np.testing.assert_allclose([o.x, o.y, o.z, o.w], [0, 0, s, s], atol=1e-12)
+    assert len(g.robot_fingertips) == 2 and g.robot_fingertips[0].x == res.robot.fingertips[1, 0, 0]
+    assert dict(zip(g.robot_metric_names, g.robot_metric_values)) == {
+        'max_penetration_m': 0.001, 'fingertips_in_contact': 1.0, 'refined': 1.0}
+    assert g.hand_length_m == pytest.approx(0.19)
+    p = g.wrist_pose_robot.position
+    np.testing.assert_allclose([p.x, p.y, p.z], res.root[1], atol=1e-6)
+
+    res.robot = None
+    plain = act.result_message(res, act.header('obj'), HAND, 100)
+    assert plain.robot_hand == '' and list(plain.grasps[0].robot_joint_names) == []
+
+
+def test_a_left_goal_becomes_a_left_request():
+    act = pytest.importorskip('dcgrasp_ros.action_conversions')
+    from dcgrasp_interfaces.action import GenerateGrasps
+    assert act.goal_to_request(GenerateGrasps.Goal(hand_side='left'), 4).hand_side == 'left'
+    assert act.goal_to_request(GenerateGrasps.Goal(), 4).hand_side == 'right'
+    with pytest.raises(conv.RequestError, match="field 'hand_side'"):
+        act.goal_to_request(GenerateGrasps.Goal(hand_side='up'), 4)

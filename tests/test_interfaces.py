@@ -64,6 +64,14 @@ GRASP_FIELDS = {
     'init_profile_error': 'double',
     'init_root_distance_error': 'double',
     'init_angle_error_deg': 'double',
+    'wrist_pose_robot': 'geometry_msgs/Pose',
+    'hand_length_m': 'double',
+    'robot_joint_names': 'sequence<string>',
+    'robot_joint_positions': 'sequence<double>',
+    'robot_base_pose': 'geometry_msgs/Pose',
+    'robot_fingertips': 'sequence<geometry_msgs/Point>',
+    'robot_metric_names': 'sequence<string>',
+    'robot_metric_values': 'sequence<double>',
     'metric_names': 'sequence<string>',
     'metric_values': 'sequence<double>',
 }
@@ -90,6 +98,9 @@ RESULT_FIELDS = {
     'best_index': 'uint32',
     'keypoint_names': 'sequence<string>',
     'hand_id': 'string',
+    'hand_side': 'string',
+    'robot_hand': 'string',
+    'robot_fingertip_names': 'sequence<string>',
     'generator': 'string',
     'num_cloud_points': 'uint32',
     'sampled_direction': 'geometry_msgs/Vector3',
@@ -176,6 +187,13 @@ def _grasp(i: int, rng: np.random.Generator) -> Grasp:
     g.failed, g.converged, g.table_clearance = False, True, 0.012
     g.init_max_penetration, g.init_profile_error = 0.0113, 0.0064
     g.init_root_distance_error, g.init_angle_error_deg = 0.0011, 2.25
+    g.wrist_pose_robot, g.hand_length_m = _pose(root, q[[1, 2, 3, 0]]), 0.187
+    g.robot_joint_names = [f'joint_{k}.0' for k in range(16)]
+    g.robot_joint_positions = rng.uniform(-0.2, 1.5, size=16).tolist()
+    g.robot_base_pose = _pose(root + [0.0, 0.0, 0.01], q)
+    g.robot_fingertips = [Point(x=float(a), y=float(b), z=float(c))
+                          for a, b, c in rng.normal(scale=0.06, size=(4, 3))]
+    g.robot_metric_names, g.robot_metric_values = ['max_penetration_m', 'refined'], [0.0018, 1.0]
     g.metric_names, g.metric_values = ['sim_displacement_cm'], [0.7]
     return g
 
@@ -204,6 +222,8 @@ def _result(n: int, rng: np.random.Generator) -> GenerateGrasps.Result:
     res.best_index = n - 1
     res.keypoint_names = list(KEYPOINT_NAMES)
     res.hand_id, res.generator, res.num_cloud_points = 'mano_right_builtin', 'diffusion', 2048
+    res.hand_side, res.robot_hand = 'left', 'allegro_right'
+    res.robot_fingertip_names = ['link_15.0_tip', 'link_3.0_tip', 'link_7.0_tip', 'link_11.0_tip']
     res.sampled_direction = Vector3(x=0.0, y=0.6, z=-0.8)
     res.sampled_root_distance = 0.058
     res.sampled_shape = rng.normal(size=10).tolist()
@@ -278,6 +298,9 @@ def test_serialization_keeps_the_values():
     np.testing.assert_array_equal(np.asarray(h.joint_state.position), g.joint_state.position)
     np.testing.assert_array_equal(h.mano_pose, g.mano_pose)
     assert h.pre_grasp_wrist_pose == g.pre_grasp_wrist_pose and h.pre_grasp_clear
+    np.testing.assert_array_equal(h.robot_joint_positions, g.robot_joint_positions)
+    assert h.robot_joint_names == g.robot_joint_names and h.robot_fingertips == g.robot_fingertips
+    assert (back.hand_side, back.robot_hand) == ('left', 'allegro_right')
     assert back.seed == 987654321012 and back.best_index == 7 and back.num_cloud_points == 2048
     assert abs(back.node_total_s - 0.07) < 1e-15
     assert back.grasps[0].joint_state.header.frame_id == 'camera_color_optical_frame'

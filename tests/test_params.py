@@ -198,3 +198,19 @@ def test_settings_to_yaml_dict_round_trips():
     doc = P.settings_to_yaml_dict(s)
     values = _flatten(doc['dcgrasp']['ros__parameters'])
     assert P.build_settings(values) == s
+
+
+def test_robot_hand_is_a_read_only_parameter_derived_from_the_pipeline_config(param_node):
+    """robot_hand comes from PipelineConfig's declaration (no hand-written spec) and is fixed
+    after start-up: the node creates the grasp/robot_* topics from it."""
+    spec = {s.name: s for s in P.all_specs()}['robot_hand']
+    assert spec.path == ('robot_hand',) and spec.default == 'none' and spec.read_only
+    assert spec.type == ParameterType.PARAMETER_STRING and 'URDF' in spec.description
+    assert P.build_settings({}).robot_hand == 'none'
+    s = P.build_settings({'robot_hand': 'allegro_right'})
+    assert s.robot_hand == s.pipeline.robot_hand == 'allegro_right'
+    node, guard, _ = param_node
+    assert node.describe_parameter('robot_hand').read_only
+    r = node.set_parameters([Parameter('robot_hand', value='fourier_right')])[0]
+    assert not r.successful and 'read-only' in r.reason
+    assert guard.settings.robot_hand == 'none'

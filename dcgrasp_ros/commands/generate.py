@@ -32,6 +32,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--support-plane', nargs='+', metavar='A|auto',
                    help="table plane a x + b y + c z + d = 0 (4 numbers, normal away from the "
                         "table) or 'auto' (detected, its points dropped); default: none")
+    p.add_argument('--hand-side', default='right', choices=('right', 'left'),
+                   help="which hand grasps (default right); a left grasp is the mirror image of a "
+                        'right grasp on the mirrored object (core.pipeline.handedness)')
+    p.add_argument('--robot-hand', default='none', metavar='NAME|URDF',
+                   help="also retarget every grasp to a robot hand and refine it: 'allegro_right', "
+                        "'fourier_right' or a URDF path; default 'none' (right hands only)")
     p.add_argument('--checkpoint', default=None, metavar='DIR',
                    help="diffusion checkpoint directory (default: the shipped weights; 'none': "
                         'placement candidates + refinement only)')
@@ -58,6 +64,28 @@ def support_plane_arg(values):
     return plane
 
 
+def npz_dict(result) -> dict:
+    """The ``.npz`` arrays of a result: ``core.pipeline.to_npz_dict`` with the hand side's
+    conventions and ``hand_side`` (``core.pipeline.handedness.npz_fields``)."""
+    from dcgrasp_ros.core.pipeline.grasp_pipeline import to_npz_dict
+    from dcgrasp_ros.core.pipeline.handedness import npz_fields
+    return {**to_npz_dict(result), **npz_fields(result)}
+
+
+def robot_summary(robot, best: int) -> str:
+    """One line on the best grasp's robot hand (``core.robot.grasps.RobotGrasps``)."""
+    m = dict(robot.metrics[best]) if best < len(robot.metrics or ()) else {}
+
+    def mm(key):
+        v = m.get(key)
+        return 'n/a' if v is None else f'{1000 * float(v):.1f} mm'
+    tips = m.get('fingertips_in_contact')
+    return (f'robot hand {robot.hand}: {len(robot.joint_names)} joints, best grasp penetration '
+            f"{mm('max_penetration_m')}, fingertip error {mm('fingertip_error_m')}, "
+            f"{'n/a' if tips is None else int(tips)} of {len(robot.fingertip_names)} fingertips "
+            f'within 5 mm; ' + ', '.join(f'{k} {v:.3f}s' for k, v in dict(robot.timings).items()))
+
+
 def run(args) -> int:
     import numpy as np
 
@@ -69,23 +97,27 @@ def run(args) -> int:
         request = GraspRequest(direction=args.direction, root_distance=args.root_distance,
                                shape=args.shape, num_samples=args.num, seed=args.seed,
                                viewpoint=args.viewpoint,
-                               support_plane=support_plane_arg(args.support_plane))
+                               support_plane=support_plane_arg(args.support_plane),
+                               hand_side=args.hand_side)
         config = PipelineConfig(checkpoint=args.checkpoint, device=args.device,
-                                max_points=max(32, min(args.points, 100000)))
+                                max_points=max(32, min(args.points, 100000)),
+                                robot_hand=args.robot_hand)
         pipeline = GraspPipeline(config)
         result = pipeline.generate(cloud.points, cloud.normals, request)
     except ValueError as exc:
         print(f'dcgrasp generate: error: {exc}', file=sys.stderr)
         return 2
-    data = GraspPipeline.to_npz_dict(result)
-    np.savez(args.out, **data)
+    np.savez(args.out, **npz_dict(result))
     best = result.metrics[result.best_index]
     t = result.timings
-    print(f'{len(result.metrics)} grasps ({result.generator}) -> {args.out}; best #{result.best_index}: '
+    print(f'{len(result.metrics)} {result.hand_side}-hand grasps ({result.generator}) -> {args.out}; '
+          f'best #{result.best_index}: '
           f'penetration {1000 * best.max_penetration_m:.1f} mm, '
           f'r error {1000 * best.root_distance_error_m:.1f} mm, '
           f'angle error {best.angle_error_deg:.1f} deg, contact {best.in_contact}')
     print('timings: ' + ', '.join(f'{k} {v:.3f}s' for k, v in t.items()))
+    if result.robot is not None:
+        print(robot_summary(result.robot, result.best_index))
     if result.support_plane_mode != 'none':
         clear = np.asarray(result.table_clearance)
         print(f'support plane ({result.support_plane_mode}) '
@@ -103,6 +135,8 @@ def run(args) -> int:
         from dcgrasp_ros.core.evaluation.render import render_scene
         i = result.best_index
         meshes = [(result.hand_vertices[i], result.hand_faces)]
+        if result.robot is not None:
+            meshes.append((result.robot.vertices[i], result.robot.faces, (0.55, 0.58, 0.62)))
         obj_pts = np.asarray(cloud.points)
         if cloud.mesh is not None:
             meshes.append((np.asarray(cloud.mesh.vertices), np.asarray(cloud.mesh.faces),

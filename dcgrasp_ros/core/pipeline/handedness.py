@@ -52,7 +52,7 @@ from dcgrasp_ros.core.hand.model import HandOutput
 
 __all__ = ['MIRROR', 'REST_TO_ROBOT_LEFT', 'generate_left', 'mirror_points', 'mirror_axis_angle',
            'mirror_plane', 'mirror_faces', 'mirror_request', 'mirror_result', 'check_robot_hand',
-           'convention_arrays', 'hand_forward', 'hand_faces', 'POINT_FIELDS', 'POSE_FIELDS']
+           'convention_arrays', 'npz_fields', 'hand_forward', 'hand_faces', 'POINT_FIELDS', 'POSE_FIELDS']
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])
 """``M``: the reflection across the plane x = 0 of the cloud frame."""
@@ -208,6 +208,14 @@ def convention_arrays(keypoints, pose, root, hand_side: str = 'right') -> dict[s
     return {'keypoints_mediapipe': mirror_points(right['keypoints_mediapipe']),
             'keypoints_wrist': wrist.astype(np.float32),
             'wrist_pose_robot': T.astype(np.float32)}
+
+
+def npz_fields(result) -> dict[str, np.ndarray]:
+    """The npz arrays that depend on the hand side: ``hand_side`` and the conventions
+    (:func:`convention_arrays` for ``result.hand_side``)."""
+    side = str(getattr(result, 'hand_side', 'right') or 'right')
+    return {'hand_side': np.asarray(side, dtype=np.str_),
+            **convention_arrays(result.keypoints, result.pose, result.root, side)}
 
 
 def hand_forward(hand, translation, pose, shape, hand_side: str = 'right') -> HandOutput:

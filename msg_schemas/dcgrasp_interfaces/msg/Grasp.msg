@@ -64,6 +64,29 @@ float64 init_profile_error
 float64 init_root_distance_error
 float64 init_angle_error_deg
 
+# ---- the hand in the conventions of retargeting tools (README, Conventions)
+# Robot-convention wrist pose: origin at the wrist joint, x out of the palm, z along the fingers,
+# y to the thumb side (right hand) or to the little-finger side (left hand).
+geometry_msgs/Pose wrist_pose_robot
+# Wrist joint to middle fingertip of the rest (flat) hand of this grasp's shape, metres (the
+# retargeting scale is robot length / hand_length_m).
+float64 hand_length_m
+
+# ---- robot hand: the grasp retargeted to the node's robot_hand and refined against the object
+# (all empty / zero when robot_hand is 'none')
+# URDF names of the actuated joints (as on grasp/robot_joint_states) and their positions
+# (radians; metres for prismatic joints), within the URDF limits.
+string[] robot_joint_names
+float64[] robot_joint_positions
+# Pose of the URDF root link.
+geometry_msgs/Pose robot_base_pose
+# Fingertip positions, in the order of the result's robot_fingertip_names.
+geometry_msgs/Point[] robot_fingertips
+# Robot-hand metrics by name (e.g. max_penetration_m, fingertips_in_contact, fingertip_error_m,
+# joint_limit_violation; booleans as 0 / 1). Same length.
+string[] robot_metric_names
+float64[] robot_metric_values
+
 # Further numeric metrics without a field of their own (e.g. added by later versions), by name;
 # booleans as 0 / 1. Same length.
 string[] metric_names
