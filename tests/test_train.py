@@ -6,6 +6,7 @@ from pathlib import Path
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -110,6 +111,67 @@ def test_bad_config_and_corpus():
     corpus.direction = corpus.direction[:4]
     with pytest.raises(ValueError, match='direction'):
         prepare_arrays(corpus, preset_config('tiny').model)
+
+    with pytest.raises(ValueError, match='view_share'):
+        TrainConfig(view_share=1.5)
+
+
+def _corpus_with_views(n=24, objects=6, views=3, seed=0):
+    """A synthetic corpus (dict) with per-object single-view codes and centres; the last view
+    of object 0 is invalid."""
+    from dataclasses import asdict
+    c = asdict(synthetic_corpus(n, num_objects=objects, seed=seed))
+    rng = np.random.default_rng(seed)
+    c['object_view_bps'] = rng.uniform(0.0, 0.1, (objects, views, c['bps'].shape[1])).astype(np.float32)
+    c['object_view_centre'] = rng.uniform(-0.02, 0.02, (objects, views, 3)).astype(np.float32)
+    valid = np.ones((objects, views), bool)
+    valid[0, -1] = False
+    c['object_view_valid'] = valid
+    return c
+
+
+def test_view_rows_shift_the_translation_to_the_view_centre():
+    from dcgrasp_ros.core.training.arrays import compute_normalization, gather_batch, view_choice
+    c = _corpus_with_views()
+    arrays, cfg = prepare_arrays(c, preset_config('tiny').model)
+    M = c['bps'].shape[0]
+    assert arrays.num_views == 3 and arrays.bps.shape[0] == M + M * 3
+    assert int(arrays.view_rows[0, 2]) == 0                      # invalid view -> the full cloud
+    idx = torch.arange(len(arrays.direction))
+    norm = compute_normalization(arrays, idx)
+    assert view_choice(arrays, idx, 0.0, torch.Generator().manual_seed(0)) is None
+    rows = view_choice(arrays, idx, 1.0, torch.Generator().manual_seed(0))
+    obj = arrays.bps_index[idx]
+    assert all(int(r) in arrays.view_rows[o].tolist() for r, o in zip(rows, obj))
+    x_full, bps_full, *_ = gather_batch(arrays, idx, norm)
+    x_view, bps_view, *_ = gather_batch(arrays, idx, norm, rows)
+    col = arrays.translation_col
+    sl = slice(col, col + 3)
+    std = norm.target_std[sl]
+    shift = (x_full[:, sl] - x_view[:, sl]) * std                     # metres
+    torch.testing.assert_close(shift, arrays.bps_offset[rows], atol=1e-5, rtol=0)
+    torch.testing.assert_close(x_full[:, :col], x_view[:, :col])      # the profile is unchanged
+    torch.testing.assert_close(bps_view, arrays.bps[rows])
+    half = view_choice(arrays, idx.repeat(50), 0.5, torch.Generator().manual_seed(1))
+    assert 0.35 < float((half >= M).float().mean()) < 0.6
+
+
+def test_training_with_views_reports_view_validation(tmp_path):
+    c = _corpus_with_views(32, objects=8)
+    cfg = preset_config('tiny', steps=4, batch_size=8, log_every=2, checkpoint_every=2, val_fraction=0.25,
+                        warmup_steps=2, view_share=0.5)
+    train(cfg, c, tmp_path / 'a', resume=False, progress=False)
+    train(cfg, c, tmp_path / 'b', resume=False, progress=False)
+    vals = [r for r in _log(tmp_path / 'a') if 'val_view_loss' in r]
+    assert vals and all(np.isfinite(r['val_view_loss']) and np.isfinite(r['val_loss']) for r in vals)
+    a = load_checkpoint(tmp_path / 'a' / 'final').model.state_dict()
+    b = load_checkpoint(tmp_path / 'b' / 'final').model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)                    # the view choice is seeded
+    plain = preset_config('tiny', steps=4, batch_size=8, log_every=2, checkpoint_every=2, val_fraction=0.25,
+                          warmup_steps=2)
+    train(plain, c, tmp_path / 'c', resume=False, progress=False)
+    d = load_checkpoint(tmp_path / 'c' / 'final').model.state_dict()
+    assert not all(torch.equal(a[k], d[k]) for k in a)                # the views were read
 
 
 DDP_SCRIPT = '''

@@ -2,6 +2,7 @@
 
     dcgrasp train --data data/corpus --out runs/NAME [--config small|default|large] [--steps N]
                   [--resume] [--seed K] [--device cpu|cuda] [--baseline] [--time-budget SECONDS]
+                  [--view-share P]
 
 Several processes: `torchrun --nproc_per_node=P -m dcgrasp_ros.cli train ...` (DDP).
 """
@@ -36,6 +37,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--hand-model', default='builtin', help='"builtin" or a MANO_RIGHT.pkl/.npz path')
     p.add_argument('--baseline', action='store_true',
                    help="train the paper's Baseline: translation + rotations, no Distance Profile")
+    p.add_argument('--view-share', type=float, default=None, metavar='P',
+                   help='share of samples read through a single-view code of their object (corpus v2 '
+                        'views, issue 13); 0 = full clouds only (default: 0)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
 
@@ -57,6 +61,8 @@ def run(args) -> int:
     for name in ('steps', 'batch_size', 'lr'):
         if getattr(args, name) is not None:
             overrides[name] = getattr(args, name)
+    if args.view_share is not None:
+        overrides['view_share'] = float(args.view_share)
     if args.time_budget is not None:
         overrides['time_budget_s'] = float(args.time_budget)
     try:

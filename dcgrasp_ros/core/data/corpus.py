@@ -44,12 +44,17 @@ from dcgrasp_ros.core.geometry.bps import BasisPointSet
 from dcgrasp_ros.core.common.constants import BPS_SIZE
 from dcgrasp_ros.core.data.synthesis import GRASP_TYPES, QUALITY_KEYS, GraspSynthesizer, SynthesisConfig
 from dcgrasp_ros.core.data.training_objects import FAMILIES, sample_training_object
+from dcgrasp_ros.core.data.views import ViewConfig, object_view_codes
 
 __all__ = ['CORPUS_FORMAT_VERSION', 'PRESETS', 'CorpusPreset', 'CorpusArrays', 'build_corpus',
            'load_corpus', 'shard_path', 'object_seed', 'corpus_object_mesh', 'GRASP_TYPES', 'FAMILIES']
 
 CORPUS_FORMAT_VERSION = 1
 MANIFEST = 'manifest.json'
+OPTIONAL_QUALITY = ('sim_displacement_cm',)
+"""Per-sample quality values only some shards carry (v2: the simulated subsample)."""
+VIEW_KEYS = ('object_view_bps', 'object_view_centre', 'object_view_valid')
+"""Per-object single-view arrays of v2 shards (``data.views``)."""
 WORKER_SHARDS = 6
 """Shards a worker process builds before it is replaced by a fresh one."""
 
@@ -63,6 +68,25 @@ class CorpusPreset:
     iterations: int
     batch_size: int
     families: tuple = FAMILIES
+    synthesis: tuple = ()              # (name, value) SynthesisConfig overrides (v2)
+    sim_per_object: int = 0            # accepted grasps simulated per object (manifest)
+    views_per_object: int = 0          # single-view BPS codes per object (data.views)
+    sim_every: int = 1                 # only every sim_every-th object is simulated
+
+
+PRESET_V2_FIELDS = {'synthesis': (), 'sim_per_object': 0, 'views_per_object': 0, 'sim_every': 1}
+"""CorpusPreset fields added for v2, with the defaults left out of v1 signatures."""
+
+V2_SYNTHESIS = (
+    # no poke / touch (they do not hold); lateral and pinch sampled more often
+    ('type_probs', (0.34, 0.24, 0.18, 0.24, 0.0, 0.0)),
+    ('w_torque', 3.0),                 # the torque half of the net-wrench residual
+    ('w_contact', 120.0),              # 60 -> 120, w_close 5 -> 10: more pinch / tripod kept
+    ('w_close', 10.0),
+    ('w_root', 3000.0),                # the sampled r is reached better (v1: 17 mm median error)
+    ('root_weight_power_wrap', 1.0),
+    ('min_wrench_quality', 0.0),       # force closure (epsilon > 0) for every kept grasp
+)
 
 
 PRESETS = {
@@ -77,6 +101,15 @@ PRESETS = {
     # its manifest and in docs/corpus/README.md.
     'default': CorpusPreset('default', num_objects=900, candidates_per_object=128,
                             objects_per_shard=6, iterations=100, batch_size=128),
+    # corpus v2 (issue 14: grasps that hold): holding types only, wrench-space filter and
+    # torque energy, stronger contact and root-distance terms; 3 grasps of every third object
+    # simulated (GraspTTA protocol) for the manifest; 6 single-view codes per object (5 at
+    # 25-55 deg elevation, 1 face-on) for partial-view training. A 24-object pilot took 236 s
+    # on 2 workers of the shared CPU (37 % accepted, 4 sims per object, no views): ~20 s per
+    # object and worker, so 540 objects are sized for ~75-80 min.
+    'v2': CorpusPreset('v2', num_objects=540, candidates_per_object=128, objects_per_shard=6,
+                       iterations=100, batch_size=128, synthesis=V2_SYNTHESIS, sim_per_object=3,
+                       sim_every=3, views_per_object=6),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),
@@ -92,14 +125,17 @@ def _signature(preset: CorpusPreset, seed: int, hand_id: str, synth: SynthesisCo
     a build truncated with ``num_objects`` (or extended) reuses the same shards."""
     if preset.name in PRESETS:
         preset = replace(preset, num_objects=PRESETS[preset.name].num_objects)
-    blob = json.dumps({'preset': asdict(preset), 'seed': seed, 'hand': hand_id,
-                       'synthesis': repr(synth), 'version': CORPUS_FORMAT_VERSION},
+    fields_ = {k: v for k, v in asdict(preset).items()
+               if k not in PRESET_V2_FIELDS or v != PRESET_V2_FIELDS[k]}
+    blob = json.dumps({'preset': fields_, 'seed': seed, 'hand': hand_id,
+                       'synthesis': synth.signature_repr(), 'version': CORPUS_FORMAT_VERSION},
                       sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
 def _synthesis_config(preset: CorpusPreset) -> SynthesisConfig:
-    return SynthesisConfig(iterations=preset.iterations, batch_size=preset.batch_size)
+    return SynthesisConfig(iterations=preset.iterations, batch_size=preset.batch_size,
+                           **dict(preset.synthesis))
 
 
 # ---------------------------------------------------------------------------------------
@@ -109,7 +145,7 @@ _WORKER: dict = {}
 
 
 def _worker_state(hand_source: str | None, preset: CorpusPreset):
-    key = (hand_source, preset.name)
+    key = (hand_source, preset.name, preset.synthesis)
     if _WORKER.get('key') != key:
         from dcgrasp_ros.core.hand.model import load_hand_model
         hand = load_hand_model(hand_source)
@@ -140,13 +176,20 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
         gen = torch.Generator().manual_seed(object_seed(seed, index) % (2 ** 62))
         res = synth.synthesize(obj.points, obj.normals, obj.sdf,
                                preset.candidates_per_object, gen)
+        sim = _simulate_some(synth.hand, obj, res,
+                             preset.sim_per_object if index % preset.sim_every == 0 else 0,
+                             np.random.default_rng([object_seed(seed, index), 11]))
         code = bps.encode(obj.points)[0].numpy().astype(np.float32)   # (4096,)
         per_obj.append(dict(global_index=index, name=obj.object_id,
                             family=FAMILIES.index(family), extent=obj.extent,
                             points=obj.points, normals=obj.normals, bps=code,
                             attempts=res.attempts, accepted=res.accepted,
                             rejections=res.rejections))
-        samples.append((local, index, res))
+        if preset.views_per_object:
+            vc = ViewConfig(num_views=preset.views_per_object)
+            per_obj[-1]['views'] = object_view_codes(
+                obj.mesh, bps, np.random.default_rng([object_seed(seed, index), 13]), vc)
+        samples.append((local, index, res, sim))
     out = {
         'format_version': np.int64(CORPUS_FORMAT_VERSION),
         'object_global_index': np.array([o['global_index'] for o in per_obj], np.int64),
@@ -159,6 +202,9 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
         'object_attempts': np.stack([o['attempts'] for o in per_obj]).astype(np.int32),
         'object_accepted': np.stack([o['accepted'] for o in per_obj]).astype(np.int32),
     }
+    if preset.views_per_object:
+        for i, key in enumerate(VIEW_KEYS):
+            out[key] = np.stack([o['views'][i] for o in per_obj])
     reasons = sorted({k for o in per_obj for k in o['rejections']})
     for k in reasons:
         out[f'object_rejected_{k}'] = np.array([o['rejections'].get(k, 0) for o in per_obj],
@@ -166,14 +212,40 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
     fields_ = ('beta', 'direction', 'root_distance', 'translation', 'pose', 'rot6d',
                'distance_profile', 'target_direction', 'target_root_distance')
     for f in fields_:
-        out[f] = np.concatenate([getattr(r, f) for _, _, r in samples]).astype(np.float32)
-    out['grasp_type'] = np.concatenate([r.grasp_type for _, _, r in samples]).astype(np.int8)
+        out[f] = np.concatenate([getattr(r, f) for _, _, r, _ in samples]).astype(np.float32)
+    out['grasp_type'] = np.concatenate([r.grasp_type for _, _, r, _ in samples]).astype(np.int8)
     out['object_index'] = np.concatenate([np.full(len(r), l, np.int32)
-                                          for l, _, r in samples])
-    out['object_id'] = np.concatenate([np.full(len(r), g, np.int64) for _, g, r in samples])
+                                          for l, _, r, _ in samples])
+    out['object_id'] = np.concatenate([np.full(len(r), g, np.int64) for _, g, r, _ in samples])
     for k in QUALITY_KEYS:
-        out[f'quality_{k}'] = np.concatenate([r.quality[k] for _, _, r in samples]
+        out[f'quality_{k}'] = np.concatenate([r.quality[k] for _, _, r, _ in samples]
                                              ).astype(np.float32)
+    if preset.sim_per_object:
+        out['quality_sim_displacement_cm'] = np.concatenate([m for *_, m in samples])
+    return out
+
+
+def _simulate_some(hand, obj, res, count: int, rng: np.random.Generator) -> np.ndarray:
+    """GraspTTA-protocol simulation displacement (cm, ``metrics.simulation``) of ``count``
+    random accepted grasps of one object, NaN for the others (and everywhere without
+    pybullet), ``(N,)`` float32."""
+    out = np.full(len(res), np.nan, np.float32)
+    if count <= 0 or not len(res):
+        return out
+    from dcgrasp_ros.core.metrics import simulation
+    from dcgrasp_ros.core.metrics.context import ObjectContext
+    if not simulation.pybullet_available():
+        return out
+    rows = np.sort(rng.choice(len(res), size=min(count, len(res)), replace=False))
+    dt = hand.dtype
+    with torch.no_grad():
+        verts = hand(torch.as_tensor(res.translation[rows], dtype=dt),
+                     torch.as_tensor(res.pose[rows], dtype=dt),
+                     torch.as_tensor(res.beta[rows], dtype=dt)).vertices.numpy()
+    ctx = ObjectContext(obj.points, obj.normals, mesh=obj.mesh)
+    faces = hand.faces.numpy()
+    for i, v in zip(rows, verts):
+        out[i] = simulation.simulate_grasp(v, faces, ctx).displacement_cm
     return out
 
 
@@ -211,12 +283,19 @@ def _manifest(out_dir: Path, preset: CorpusPreset, seed: int, hand, signature: s
     per_type = {t: {'attempts': 0, 'accepted': 0} for t in GRASP_TYPES}
     rejections: dict[str, int] = {}
     num_samples = num_objects = done = 0
+    quality: dict[str, list] = {'grasp_type': [], 'root_error_m': [], 'sim_displacement_cm': [],
+                                'wrench_quality': [], 'num_contact_vertices': []}
     for s in range(num_shards):
         path = shard_path(out_dir, s)
         if not _shard_done(path, signature):
             continue
         done += 1
         with np.load(path, allow_pickle=False) as z:
+            n = int(z['grasp_type'].shape[0])
+            quality['grasp_type'].append(z['grasp_type'].astype(np.int64))
+            for k in list(quality)[1:]:
+                quality[k].append(z[f'quality_{k}'] if f'quality_{k}' in z.files
+                                  else np.full(n, np.nan, np.float32))
             fam = z['object_family']
             att, acc = z['object_attempts'], z['object_accepted']
             num_samples += int(z['grasp_type'].shape[0])
@@ -248,9 +327,39 @@ def _manifest(out_dir: Path, preset: CorpusPreset, seed: int, hand, signature: s
         'num_samples': num_samples, 'attempts': attempts,
         'acceptance_rate': round(num_samples / attempts, 4) if attempts else None,
         'acceptance_per_family': per_family, 'acceptance_per_type': per_type,
-        'rejections': rejections, 'build_time_s': round(elapsed_s, 1),
+        'rejections': rejections, 'quality_per_type': _quality_per_type(quality),
+        'build_time_s': round(elapsed_s, 1),
         'accepted_per_s': round(num_samples / elapsed_s, 3) if elapsed_s > 0 else None,
     }
+
+
+def _median(x: np.ndarray, scale: float = 1.0):
+    x = x[np.isfinite(x)]
+    return round(float(np.median(x)) * scale, 3) if len(x) else None
+
+
+def _quality_per_type(q: dict) -> dict:
+    """Per grasp type (and 'all'): median |r - r_sampled| (mm), epsilon wrench quality and
+    contact vertices, and the simulated subsample's count, median displacement (cm) and
+    shares under 2 and 5 cm."""
+    if not q['grasp_type']:
+        return {}
+    cat = {k: np.concatenate(v) for k, v in q.items()}
+    out = {}
+    for name, sel in [(t, cat['grasp_type'] == i) for i, t in enumerate(GRASP_TYPES)] + \
+            [('all', np.ones_like(cat['grasp_type'], bool))]:
+        if not sel.any():
+            continue
+        sim = cat['sim_displacement_cm'][sel]
+        sim = sim[np.isfinite(sim)]
+        out[name] = {'grasps': int(sel.sum()),
+                     'root_error_median_mm': _median(cat['root_error_m'][sel], 1000.0),
+                     'wrench_quality_median': _median(cat['wrench_quality'][sel]),
+                     'contact_vertices_median': _median(cat['num_contact_vertices'][sel]),
+                     'simulated': int(len(sim)), 'sim_median_cm': _median(sim),
+                     'sim_lt2': round(float((sim < 2).mean()), 3) if len(sim) else None,
+                     'sim_lt5': round(float((sim < 5).mean()), 3) if len(sim) else None}
+    return out
 
 
 def _resolve_preset(preset: str | CorpusPreset, num_objects: int | None,
@@ -404,6 +513,9 @@ class CorpusArrays:
     target_root_distance: np.ndarray  # (N,) float32
     quality: dict = field(default_factory=dict)   # name -> (N,) float32
     manifest: dict = field(default_factory=dict)
+    object_view_bps: np.ndarray | None = None     # (O, V, 4096) float32 single-view codes (v2)
+    object_view_centre: np.ndarray | None = None  # (O, V, 3) float32 their bbox centres, object frame
+    object_view_valid: np.ndarray | None = None   # (O, V) bool
     GRASP_TYPES: tuple = GRASP_TYPES
     FAMILIES: tuple = FAMILIES
 
@@ -444,7 +556,8 @@ def load_corpus(directory) -> CorpusArrays:
                 'object_id')
     objs = {k: [] for k in obj_keys}
     smps = {k: [] for k in smp_keys}
-    qual = {k: [] for k in QUALITY_KEYS}
+    qual = {k: [] for k in QUALITY_KEYS + OPTIONAL_QUALITY}
+    views = {k: [] for k in VIEW_KEYS}
     obj_index = []
     offset = 0
     for s in range(int(man['num_shards'])):
@@ -459,15 +572,21 @@ def load_corpus(directory) -> CorpusArrays:
                 continue                                    # stale shard of another build
             for k in obj_keys:
                 objs[k].append(z[k])
+            for k in views:
+                if k in z.files:
+                    views[k].append(z[k])
             for k in smp_keys:
                 smps[k].append(z[k])
-            for k in QUALITY_KEYS:
-                qual[k].append(z[f'quality_{k}'])
+            n = int(z['grasp_type'].shape[0])
+            for k in qual:                              # NaN where an older shard lacks one
+                qual[k].append(z[f'quality_{k}'] if f'quality_{k}' in z.files
+                               else np.full(n, np.nan, np.float32))
             obj_index.append(z['object_index'].astype(np.int64) + offset)
             offset += int(z['object_family'].shape[0])
     if not obj_index:
         raise ValueError(f'directory: {str(d)!r} holds no finished shard')
-    cat = {k: np.concatenate(v) for k, v in {**objs, **smps}.items()}
+    views = {k: v for k, v in views.items() if len(v) == len(obj_index)}   # all shards or none
+    cat = {k: np.concatenate(v) for k, v in {**objs, **smps, **views}.items()}
     return CorpusArrays(
         object_bps=cat['object_bps'], object_points=cat['object_points'],
         object_normals=cat['object_normals'], object_family=cat['object_family'],
@@ -479,7 +598,8 @@ def load_corpus(directory) -> CorpusArrays:
         grasp_type=cat['grasp_type'].astype(np.int64),
         target_direction=cat['target_direction'],
         target_root_distance=cat['target_root_distance'],
-        quality={k: np.concatenate(v) for k, v in qual.items()}, manifest=man)
+        quality={k: np.concatenate(v) for k, v in qual.items()}, manifest=man,
+        **{k: cat.get(k) for k in VIEW_KEYS})
 
 
 def corpus_object_mesh(corpus: CorpusArrays, row: int):

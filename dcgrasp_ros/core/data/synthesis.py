@@ -44,6 +44,7 @@ from dcgrasp_ros.core.common.constants import NUM_BETAS
 from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d
 from dcgrasp_ros.core.data.grasp_types import GRASP_TYPES, STABLE_TYPES
 from dcgrasp_ros.core.data.proxies import HandProxies, capsule_distance
+from dcgrasp_ros.core.data.wrench import wrench_quality, wrench_residual
 from dcgrasp_ros.core.geometry import ObjectSDF
 from dcgrasp_ros.core.hand.model import hand_direction
 from dcgrasp_ros.core.hand.placement import place_hand
@@ -92,6 +93,12 @@ class SynthesisConfig:
     w_direction: float = 0.5
     w_root: float = 200.0
     thresholds: FilterThresholds = FilterThresholds()
+    # corpus v2 (issue 14); the defaults keep v1's grasps and signature
+    w_torque: float = 0.0                    # torque part of the net-wrench residual
+    root_weight_power_wrap: float = 0.2      # E_root weight of power wraps (others 1)
+    wrench_mu: float = 1.0                   # friction of the epsilon quality (filter)
+    wrench_contact_m: float = 0.004          # hand vertices this close are contacts (filter)
+    min_wrench_quality: float | None = None  # stable types need epsilon >= this (None: off)
 
     def __post_init__(self):
         if not 1 <= int(self.batch_size) <= 4096:
@@ -106,6 +113,23 @@ class SynthesisConfig:
                              'non-negative weights with a positive sum')
         if not 0.0 <= self.beta_uniform_prob <= 1.0:
             raise ValueError(f'beta_uniform_prob: {self.beta_uniform_prob} outside [0, 1]')
+        if not 0.0 < self.wrench_contact_m <= 0.02:
+            raise ValueError(f'wrench_contact_m: {self.wrench_contact_m} outside (0, 0.02] m')
+        if not 0.0 <= self.wrench_mu <= 10.0:
+            raise ValueError(f'wrench_mu: {self.wrench_mu} outside [0, 10]')
+
+    def signature_repr(self) -> str:
+        """``repr`` without the v2 fields left at their defaults: what a v1 corpus' shard
+        signature was computed from, so v1 builds keep their signature."""
+        defaults = SynthesisConfig.__dataclass_fields__
+        parts = [f'{f}={getattr(self, f)!r}' for f in defaults
+                 if f not in V2_FIELDS or getattr(self, f) != defaults[f].default]
+        return f'SynthesisConfig({", ".join(parts)})'
+
+
+V2_FIELDS = ('w_torque', 'root_weight_power_wrap', 'wrench_mu', 'wrench_contact_m',
+             'min_wrench_quality')
+"""SynthesisConfig fields added for corpus v2 (left out of v1 signatures at their defaults)."""
 
 
 @dataclass
@@ -133,7 +157,9 @@ class SynthesisResult:
 
 QUALITY_KEYS = ('max_penetration_m', 'grid_penetration_m', 'contact_dist_m',
                 'min_distance_m', 'stability', 'num_contacts', 'joint_violation',
-                'vcon_pct', 'angle_error_deg', 'root_error_m')
+                'vcon_pct', 'angle_error_deg', 'root_error_m', 'wrench_quality', 'torque',
+                'num_contact_vertices')
+"""Per-grasp quality values; the last three came with v2 (NaN when a v1 shard lacks them)."""
 
 
 
@@ -229,6 +255,10 @@ class GraspSynthesizer:
         cfg, p = self.config, self.proxies
         ctrl = self.sample_controls(B, generator)
         masks = p.type_masks(ctrl['grasp_type'])
+        masks['root_w'] = torch.where(ctrl['grasp_type'] == 0, cfg.root_weight_power_wrap,
+                                      1.0).to(self.hand.dtype)
+        ctrl['centre'] = pts.mean(0)                                    # torque origin (3,)
+        ctrl['rho'] = float((pts - ctrl['centre']).norm(dim=1).max().clamp_min(0.01))
         t0, R0, anat = self._start(ctrl, pts, nrm, generator)
         skin = SubsetSkin(self.hand, ctrl['beta'], p.ids)
         size = torch.exp(0.045 * ctrl['beta'][:, :1]) * torch.exp(0.05 * ctrl['beta'][:, 4:5])
@@ -288,7 +318,7 @@ class GraspSynthesizer:
         e, gdist, sd_g = self._contact_terms(sd, masks)
         e['pen'] = ((-sd - cfg.pen_tolerance_m).clamp_min(0.0)).sum(1)
         e.update(self._collision_terms(obj_pts, joints, verts, seg_r))
-        e['stability'] = self._stability(sdf, verts, gdist, sd_g, masks)
+        e['stability'], e['torque'] = self._stability(sdf, verts, gdist, sd_g, masks, ctrl)
         e['prior'] = self._prior(anat, ctrl['grasp_type'])
         d_hand = verts[:, self.proxies.dir_local[0]] - verts[:, self.proxies.dir_local[1]]
         d_hand = d_hand / d_hand.norm(dim=-1, keepdim=True).clamp_min(1e-9)
@@ -299,6 +329,7 @@ class GraspSynthesizer:
         total = (cfg.w_contact * e['contact'] + cfg.w_close * e['close']
                  + cfg.w_pen * ramp * e['pen'] + cfg.w_obj_in_hand * ramp * e['obj_in_hand']
                  + cfg.w_finger * e['finger'] + cfg.w_stability * e['stability']
+                 + cfg.w_torque * e['torque']
                  + cfg.w_prior * e['prior'] + cfg.w_direction * e['direction']
                  + cfg.w_root * e['root'])
         return total, e
@@ -329,16 +360,19 @@ class GraspSynthesizer:
         overlap = (rad[:, :, None] + rad[:, None] - cd - 0.001).clamp_min(0.0) * p.pair_mask
         return {'obj_in_hand': obj_in_hand, 'finger': (overlap ** 2).sum((1, 2))}
 
-    def _stability(self, sdf: ObjectSDF, verts: Tensor, gdist: Tensor, sd_g: Tensor, masks: dict) -> Tensor:
-        """E_stability: squared norm of the mean surface normal at the groups in contact (B,)."""
+    def _stability(self, sdf: ObjectSDF, verts: Tensor, gdist: Tensor, sd_g: Tensor, masks: dict,
+                   ctrl: dict) -> tuple[Tensor, Tensor]:
+        """E_stability (squared norm of the mean surface normal at the groups in contact) and
+        E_torque (squared mean torque of those unit normals about the object centre over the
+        object radius), both (B,) and zero for the non-holding types."""
         p = self.proxies
         w_g = torch.exp(-(gdist / 0.005) ** 2) * masks['group']          # (B, G)
         arg = sd_g.detach().masked_fill(~p.group_valid, float('inf')).argmin(-1)  # (B, G)
         chosen = p.group_sel[p.group_arange[None], arg]                  # (B, G)
         pts_c = torch.gather(verts, 1, chosen[..., None].expand(-1, -1, 3))  # (B, G, 3)
         nrm_c = sdf.normal(pts_c)                                        # (B, G, 3)
-        net = (w_g[..., None] * nrm_c).sum(1) / w_g.sum(1, keepdim=True).clamp_min(1e-6)
-        return (net ** 2).sum(-1) * masks['stable']
+        force, torque = wrench_residual(pts_c, nrm_c, w_g, ctrl['centre'], ctrl['rho'])
+        return force * masks['stable'], torque * masks['stable']
 
     def _prior(self, anat: Tensor, grasp_type: Tensor) -> Tensor:
         """E_prior: weighted distance from the type's mean pose, plus coupled distal/middle
@@ -400,6 +434,7 @@ class GraspSynthesizer:
         r_ach = geometry.root_distance(root, pts)
         d_ach = hand_direction(verts, hand)
         stab = e['stability']
+        eps, n_cv = self._wrench_check(sdf, verts, ctrl)
         reasons = {
             'grid_penetration': grid_pen > th.max_grid_penetration_m,
             'no_contact': n_contact < need,
@@ -407,12 +442,28 @@ class GraspSynthesizer:
             'unstable': (masks['stable'] > 0) & (stab > th.max_stability),
             'root_distance': (r_ach < th.root_distance_range_m[0]) | (r_ach > th.root_distance_range_m[1]),
         }
+        if self.config.min_wrench_quality is not None:
+            reasons['weak_wrench'] = (masks['stable'] > 0) & (eps < self.config.min_wrench_quality)
         ang = torch.rad2deg(torch.acos((d_ach * ctrl['direction']).sum(-1).clamp(-1, 1)))
         q = {'grid_penetration_m': grid_pen, 'contact_dist_m': contact_dist, 'stability': stab,
              'num_contacts': n_contact.to(hand.dtype), 'joint_violation': jv, 'angle_error_deg': ang,
              'root_error_m': (r_ach - ctrl['root_distance']).abs(), 'root_distance': r_ach,
-             'direction': d_ach}
+             'direction': d_ach, 'wrench_quality': eps, 'torque': e['torque'],
+             'num_contact_vertices': n_cv.to(hand.dtype)}
         return q, reasons
+
+    def _wrench_check(self, sdf, verts: Tensor, ctrl: dict) -> tuple[Tensor, Tensor]:
+        """Epsilon quality (B,) of the final hands (``wrench.wrench_quality``): the vertices of
+        the optimisation subset within ``wrench_contact_m`` of the surface (not deeper than the
+        grid-penetration limit) push on their closest surface points; and their count (B,)."""
+        cfg = self.config
+        v = verts[:, self.proxies.ids]                                   # (B, M, 3)
+        sd = sdf(v)                                                      # (B, M)
+        n = sdf.normal(v)                                                # (B, M, 3)
+        mask = (sd <= cfg.wrench_contact_m) & (sd >= -cfg.thresholds.max_grid_penetration_m)
+        foot = v - sd[..., None] * n                                     # on the surface
+        eps = wrench_quality(foot, n, mask, ctrl['centre'], ctrl['rho'], mu=cfg.wrench_mu)
+        return eps, mask.sum(1)
 
     def _metrics_checks(self, verts: Tensor, ctx, ok: Tensor, q: dict) -> Tensor:
         """The evaluation's measurements (cloud signed distance, object points in the hand) on

@@ -22,7 +22,7 @@ from dcgrasp_ros.core.geometry import farthest_point_indices
 
 __all__ = ['SyntheticCorpus', 'synthetic_corpus', 'TrainingArrays', 'prepare_arrays', 'split_by_object',
            'Normalization', 'compute_normalization', 'ShardedBatches', 'gather_batch', 'corpus_value',
-           'corpus_bps_params', 'corpus_bps_basis', 'STD_FLOOR']
+           'corpus_bps_params', 'corpus_bps_basis', 'view_choice', 'STD_FLOOR']
 
 STD_FLOOR = 1e-4
 REQUIRED = ('shape', 'direction', 'root_distance', 'translation', 'object_id')
@@ -165,7 +165,15 @@ def _targets(corpus, n: int, predict_profile: bool) -> tuple[np.ndarray, int]:
 
 
 def _bps_rows(corpus, n: int, bps_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """BPS codes (M, bps_size) and the row (N,) of each sample."""
+    """BPS codes (M, bps_size) and the row (N,) of each sample: the per-object codes of a
+    corpus with ``object_bps`` and ``object_index`` (one row per object), else ``bps``."""
+    obj_bps, obj_index = corpus_value(corpus, 'object_bps'), corpus_value(corpus, 'object_index')
+    if obj_bps is not None and obj_index is not None and corpus_value(corpus, 'bps_index') is None:
+        bps = np.asarray(obj_bps, np.float32)
+        idx = np.asarray(obj_index).astype(np.int64).reshape(-1)
+        if bps.ndim == 2 and bps.shape[1] == bps_size and idx.shape == (n,) \
+                and 0 <= idx.min() and idx.max() < bps.shape[0]:
+            return bps, idx
     bps = np.asarray(corpus_value(corpus, 'bps'), np.float32)
     if bps.ndim != 2 or bps.shape[1] != bps_size:
         raise ValueError(f'corpus bps: shape {bps.shape}: expected (N or M, {bps_size})')
@@ -212,6 +220,32 @@ def _rest_vertices(corpus, shape: np.ndarray, hand_model: str, cache_dir: Path |
     return rest.astype(np.float32), inverse.reshape(-1), hand.hand_id
 
 
+def _view_rows(corpus, bps: np.ndarray, bps_index: np.ndarray, n: int):
+    """The corpus' single-view codes appended to the object codes: ``(bps' (M + M V, B),
+    offset (M + M V, 3), view_rows (M, V))`` -- ``offset`` the translation of the code's
+    cloud centre in the object frame (zero for the full clouds), ``view_rows[m, v]`` the row of
+    view ``v`` of object row ``m`` (the object's own row for an invalid view); or
+    ``(bps, zeros, None)`` when the corpus has no views (or its BPS rows are not per object:
+    the view arrays are per row of ``bps``)."""
+    codes = corpus_value(corpus, 'object_view_bps')
+    zeros = np.zeros((bps.shape[0], 3), np.float32)
+    M = bps.shape[0]
+    if codes is None or np.shape(codes)[0] != M:
+        return bps, zeros, None
+    codes = np.asarray(codes, np.float32)
+    centres = np.asarray(corpus_value(corpus, 'object_view_centre'), np.float32)
+    valid = corpus_value(corpus, 'object_view_valid')
+    V = codes.shape[1]
+    if codes.shape != (M, V, bps.shape[1]) or centres.shape != (M, V, 3):
+        raise ValueError(f'corpus object_view_bps {codes.shape} / object_view_centre {centres.shape}: '
+                         f'expected ({M}, V, {bps.shape[1]}) / ({M}, V, 3)')
+    valid = np.ones((M, V), bool) if valid is None else np.asarray(valid, bool).reshape(M, V)
+    rows = M + np.arange(M * V).reshape(M, V)
+    rows = np.where(valid, rows, np.arange(M)[:, None])
+    return (np.concatenate([bps, codes.reshape(M * V, -1)]),
+            np.concatenate([zeros, centres.reshape(M * V, 3)]), rows.astype(np.int64))
+
+
 def _fill_model_config(cfg: DenoiserConfig, rest: np.ndarray, profile_size: int) -> DenoiserConfig:
     """``profile_size`` from the corpus; ``rest_vertex_ids`` by farthest-point sampling of the mean
     rest hand (from vertex 0, sorted) unless given."""
@@ -253,11 +287,18 @@ class TrainingArrays:
     data_version: str
     rest_vertex_ids: tuple[int, ...]
     profile_size: int
+    bps_offset: Tensor | None = None   # (M', 3) centre of each code's cloud in the object frame
+    view_rows: Tensor | None = None    # (M, V) long: bps row of each object's single views
+    translation_col: int = 0           # first column of gamma in ``target``
 
     def to(self, device) -> 'TrainingArrays':
         kw = {f.name: (getattr(self, f.name).to(device) if isinstance(getattr(self, f.name), Tensor)
                        else getattr(self, f.name)) for f in fields(self)}
         return TrainingArrays(**kw)
+
+    @property
+    def num_views(self) -> int:
+        return 0 if self.view_rows is None else int(self.view_rows.shape[1])
 
 
 def prepare_arrays(corpus, model_config: DenoiserConfig, *, hand_model: str = 'builtin',
@@ -273,6 +314,7 @@ def prepare_arrays(corpus, model_config: DenoiserConfig, *, hand_model: str = 'b
     if object_id.shape != (n,):
         raise ValueError(f'corpus object_id: shape {object_id.shape}: expected ({n},)')
     bps, bps_index = _bps_rows(corpus, n, model_config.bps_size)
+    bps, bps_offset, view_rows = _view_rows(corpus, bps, bps_index, n)
     rest_full, rest_index, hand_id = _rest_vertices(corpus, shape, hand_model,
                                                     Path(cache_dir) if cache_dir is not None else None)
     cfg = _fill_model_config(model_config, rest_full, profile_size)
@@ -282,7 +324,9 @@ def prepare_arrays(corpus, model_config: DenoiserConfig, *, hand_model: str = 'b
         bps=t(bps), bps_index=t(bps_index), rest=t(np.ascontiguousarray(rest_full[:, ids])),
         rest_index=t(rest_index.astype(np.int64)), direction=t(direction), root_distance=t(root_distance),
         target=t(np.ascontiguousarray(target)), object_id=t(object_id), hand_model_id=hand_id,
-        data_version=_data_version(corpus), rest_vertex_ids=tuple(ids), profile_size=profile_size)
+        data_version=_data_version(corpus), rest_vertex_ids=tuple(ids), profile_size=profile_size,
+        bps_offset=t(bps_offset), view_rows=None if view_rows is None else t(view_rows),
+        translation_col=profile_size if cfg.predict_profile else 0)
     return arrays, cfg
 
 
@@ -325,11 +369,33 @@ def compute_normalization(arrays: TrainingArrays, train_idx: Tensor) -> Normaliz
         root_distance_mean=f(r.mean()), root_distance_std=f(r.std(unbiased=False).clamp_min(1e-3))))
 
 
-def gather_batch(arrays: TrainingArrays, idx: Tensor, norm: Normalization):
-    """Normalised targets x0 (B, X) and the conditions (bps, rest, d, r) of the samples ``idx``."""
-    x0 = (arrays.target[idx] - norm.target_mean) / norm.target_std        # (B, X)
-    return (x0, arrays.bps[arrays.bps_index[idx]], arrays.rest[arrays.rest_index[idx]],
+def gather_batch(arrays: TrainingArrays, idx: Tensor, norm: Normalization, rows: Tensor | None = None):
+    """Normalised targets x0 (B, X) and the conditions (bps, rest, d, r) of the samples ``idx``.
+
+    ``rows`` (B,): the BPS rows to read (e.g. from :func:`view_choice`), default the samples'
+    full clouds; the translation target is then relative to that code's cloud centre."""
+    target = arrays.target[idx]
+    if rows is None:
+        rows = arrays.bps_index[idx]
+    elif arrays.bps_offset is not None:
+        c = arrays.translation_col
+        target = target.clone()
+        target[:, c:c + 3] -= arrays.bps_offset[rows]
+    x0 = (target - norm.target_mean) / norm.target_std                    # (B, X)
+    return (x0, arrays.bps[rows], arrays.rest[arrays.rest_index[idx]],
             arrays.direction[idx], arrays.root_distance[idx])
+
+
+def view_choice(arrays: TrainingArrays, idx: Tensor, share: float, generator: torch.Generator) -> Tensor | None:
+    """BPS rows (B,) for the samples ``idx``: with probability ``share`` one of the sample's
+    object's single views (uniform), else its full cloud; None without views or at share 0."""
+    if arrays.view_rows is None or share <= 0:
+        return None
+    dev = arrays.view_rows.device
+    full = arrays.bps_index[idx]
+    u = torch.rand(len(idx), generator=generator).to(dev)
+    k = torch.randint(arrays.num_views, (len(idx),), generator=generator).to(dev)
+    return torch.where(u < share, arrays.view_rows[full, k], full)
 
 
 class ShardedBatches:

@@ -48,6 +48,8 @@ class TrainConfig:
     time_budget_s: float = 0.0         # > 0: stop after this much training wall time; the cosine lr
                                        # schedule then follows max(step / steps, time / budget)
     hand_model: str = 'builtin'        # load_hand_model source (rest vertices from shape)
+    view_share: float = 0.0            # share of samples read through one of their object's
+                                       # single-view codes (corpus v2 views; issue 13)
 
     def __post_init__(self):
         for n in ('steps', 'batch_size', 'checkpoint_every', 'log_every', 'val_max_samples'):
@@ -61,6 +63,8 @@ class TrainConfig:
         for n in ('min_lr_ratio', 'ema_decay'):
             if not 0.0 <= getattr(self, n) <= 1.0:
                 raise ValueError(f'TrainConfig.{n}={getattr(self, n)}: expected in [0, 1]')
+        if not 0.0 <= self.view_share <= 1.0:
+            raise ValueError(f'TrainConfig.view_share={self.view_share}: expected in [0, 1]')
         for n in ('p_drop_shape', 'p_drop_pose', 'val_fraction'):
             if not 0.0 <= getattr(self, n) < 1.0:
                 raise ValueError(f'TrainConfig.{n}={getattr(self, n)}: expected in [0, 1)')

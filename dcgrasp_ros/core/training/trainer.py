@@ -40,7 +40,7 @@ from dcgrasp_ros.core.diffusion.model import Denoiser, DenoiserConfig, count_par
 from dcgrasp_ros.core.diffusion.schedule import NoiseSchedule
 from dcgrasp_ros.core.training.arrays import (Normalization, ShardedBatches, TrainingArrays,
                                               compute_normalization, corpus_bps_basis, corpus_bps_params,
-                                              gather_batch, prepare_arrays, split_by_object)
+                                              gather_batch, prepare_arrays, split_by_object, view_choice)
 from dcgrasp_ros.core.training.config import TrainConfig
 
 __all__ = ['STATE_FILE', 'LOG_FILE', 'TrainResult', 'Trainer', 'train', 'diffusion_loss', 'validation_loss',
@@ -73,8 +73,10 @@ def _config_loss(pred: Tensor, x0: Tensor, model_cfg: DenoiserConfig, config: Tr
 
 @torch.no_grad()
 def validation_loss(model: Denoiser, schedule: NoiseSchedule, arrays: TrainingArrays, idx: Tensor,
-                    norm: Normalization, config: TrainConfig, device) -> dict[str, float]:
-    """Loss of the full-condition model at evenly spaced timesteps and fixed noise."""
+                    norm: Normalization, config: TrainConfig, device, *, views: bool = False,
+                    prefix: str = 'val_') -> dict[str, float]:
+    """Loss of the full-condition model at evenly spaced timesteps and fixed noise; ``views``:
+    every sample read through one of its object's single views (fixed choice)."""
     if len(idx) == 0:
         return {}
     was_training = model.training
@@ -85,13 +87,14 @@ def validation_loss(model: Denoiser, schedule: NoiseSchedule, arrays: TrainingAr
     sums: dict[str, float] = {}
     n = 0
     for start in range(0, len(idx), 512):
-        b = idx[start:start + 512]
-        x0, bps, rest, d, r = gather_batch(arrays, b.to(device), norm)
+        b = idx[start:start + 512].to(device)
+        rows = view_choice(arrays, b, 1.0, torch.Generator().manual_seed(config.seed + start)) if views else None
+        x0, bps, rest, d, r = gather_batch(arrays, b, norm, rows)
         t = (torch.arange(start, start + len(b)) * 7919 % T).to(device)
         noise = torch.randn(x0.shape, generator=g).to(device)
         pred = model(schedule.q_sample(x0, t, noise), t, bps, rest, d, r)
         total, parts = _config_loss(pred, x0, model.config, config)
-        for k, v in {'val_loss': total, **{'val_' + k: v for k, v in parts.items()}}.items():
+        for k, v in {prefix + 'loss': total, **{prefix + k: v for k, v in parts.items()}}.items():
             sums[k] = sums.get(k, 0.0) + float(v) * len(b)
         n += len(b)
     model.train(was_training)
@@ -262,7 +265,10 @@ class Trainer:
         for group in self.opt.param_groups:
             group['lr'] = lr
         g = _step_generator(config.seed, self.rank, step, device)
-        x0, bps, rest, d, r = gather_batch(self.arrays, self.batches(step).to(device), self.norm)
+        idx = self.batches(step).to(device)
+        rows = view_choice(self.arrays, idx, config.view_share,
+                           _step_generator(config.seed + 7, self.rank, step, 'cpu'))
+        x0, bps, rest, d, r = gather_batch(self.arrays, idx, self.norm, rows)
         t = self.schedule.sample_timesteps(n, generator=g, device=device)
         noise = torch.randn(x0.shape, generator=g, device=device)
         drop_shape, drop_pose = self.model.sample_drop_masks(n, generator=g, device=device)
@@ -309,9 +315,14 @@ class Trainer:
         self.window, self.window_n, self.t_window = {}, 0, now
 
     def evaluate(self) -> dict[str, float]:
-        """Validation loss of the EMA model on the held-out objects."""
-        return validation_loss(self.ema, self.schedule, self.arrays, self.val_idx, self.norm, self.config,
-                               self.device)
+        """Validation loss of the EMA model on the held-out objects (full clouds; and through
+        their single views as ``val_view_*`` when the corpus has views)."""
+        out = validation_loss(self.ema, self.schedule, self.arrays, self.val_idx, self.norm, self.config,
+                              self.device)
+        if self.arrays.num_views:
+            out.update(validation_loss(self.ema, self.schedule, self.arrays, self.val_idx, self.norm,
+                                       self.config, self.device, views=True, prefix='val_view_'))
+        return out
 
     def _after_step(self, done: int, lr: float, gnorm: Tensor | None) -> None:
         """Time budget, logging, validation and the periodic checkpoint after step ``done``."""
