@@ -99,9 +99,10 @@ dcgrasp:
     # high above the plane (table_clearance), when any does. Accepted: number in [-0.1, 0.1]
     # m.
     min_table_clearance_m: -0.005
-    # Robot hand the human grasps are retargeted to and refined for: 'none' (default),
-    # 'allegro_right', 'fourier_right', or a path to a URDF (core.robot). [read-only]
-    # Accepted: a non-empty path string.
+    # Robot hand the human grasps are retargeted to and refined for against the object: 'none'
+    # (default), 'allegro_right', 'fourier_right', a retargeting spec .json, or a .urdf with
+    # its spec '<name>.retarget.json' beside it (core.robot.spec). [read-only] Accepted: a
+    # non-empty path string.
     robot_hand: 'none'
     # --- Nested configs (e.g. core.refinement.RefinementConfig, paper Sec. 3.3)
     refinement:

@@ -157,8 +157,11 @@ class PipelineConfig:
         With a support plane, the best grasp is one whose hand and forearm stay at least this
         high above the plane (table_clearance), when any does.""")
     robot_hand: str = setting('none', kind='path', description="""
-        Robot hand the human grasps are retargeted to and refined for: 'none' (default),
-        'allegro_right', 'fourier_right', or a path to a URDF (core.robot).""")
+        Robot hand the human grasps are retargeted to and refined for against the object:
+        'none' (default), 'allegro_right', 'fourier_right', a retargeting spec .json, or a
+        .urdf with its spec '<name>.retarget.json' beside it (core.robot.spec).""")
 
     def __post_init__(self):
         validate(self)
+        from dcgrasp_ros.core.pipeline.robot_stage import check_robot_hand_value
+        check_robot_hand_value(self.robot_hand)

@@ -77,6 +77,7 @@ from dcgrasp_ros.core.pipeline.preprocess import (
     request_seed,
 )
 from dcgrasp_ros.core.refinement.config import RefinementConfig
+from dcgrasp_ros.core.pipeline.robot_stage import ROBOT_HAND_NONE, RobotStage
 from dcgrasp_ros.core.robot.grasps import RobotGrasps
 from dcgrasp_ros.core.refinement.refine import RefinementResult, refine
 
@@ -84,7 +85,8 @@ __all__ = ['GraspRequest', 'PipelineConfig', 'GraspResult', 'GraspPipeline', 'Gr
            'to_npz_dict', 'select_best', 'DEFAULT_CHECKPOINT', 'METRIC_KEYS', 'ROOT_DISTANCE_RANGE',
            'SAMPLED_ROOT_DISTANCE_RANGE', 'MAX_ABS_BETA', 'MAX_SAMPLES', 'NO_CHECKPOINT',
            'CONTACT_THRESHOLD_M', 'joint_position_names', 'NPZ_KEYS', 'PRE_GRASP_NPZ_KEYS',
-           'HAND_CONVENTION_NPZ_KEYS', 'SCENE_NPZ_KEYS', 'scene_arrays']
+           'HAND_CONVENTION_NPZ_KEYS', 'SCENE_NPZ_KEYS', 'scene_arrays', 'ROBOT_NPZ_KEYS',
+           'robot_arrays']
 
 PRE_GRASP_NPZ_KEYS = ('pre_grasp_translation', 'pre_grasp_pose', 'pre_grasp_root',
                       'pre_grasp_joint_positions', 'pre_grasp_clearance_m', 'pre_grasp_clear',
@@ -104,6 +106,14 @@ NPZ_KEYS = ('hand_vertices', 'init_hand_vertices', 'hand_faces', 'root', 'direct
             'init_pose', 'best_index', 'generator', 'seed', *PRE_GRASP_NPZ_KEYS,
             *HAND_CONVENTION_NPZ_KEYS, *SCENE_NPZ_KEYS)
 """Keys written by :func:`to_npz_dict` (plus ``metric_<name> (N,)`` and ``timing_<stage>``)."""
+ROBOT_NPZ_KEYS = ('robot_hand', 'robot_joint_names', 'robot_joint_positions', 'robot_base_pose',
+                  'robot_hand_vertices', 'robot_hand_faces', 'robot_fingertip_names',
+                  'robot_fingertips')
+"""The robot-hand arrays of :func:`to_npz_dict`, written only when the result has robot grasps
+(``PipelineConfig.robot_hand``; :class:`RobotGrasps`): the hand's name or URDF path, URDF joint
+names ``(J,)``, joint positions ``(N, J)``, the root link's pose ``(N, 4, 4)``, the posed merged
+collision mesh ``(N, V, 3)`` with its faces ``(F, 3)``, fingertip link names ``(T,)`` and
+positions ``(N, T, 3)``; plus ``robot_metric_<name> (N,)`` for every robot metric."""
 
 
 def joint_position_names() -> tuple[str, ...]:
@@ -312,11 +322,26 @@ class GraspPipeline:
         t_met = time.perf_counter()
         result = self._result(cloud, controls, cand, res, final, init, metrics, best, seed, pre)
         self._scene_fields(result, scene, cloud, controls, plane, clearance)
+        t_robot = time.perf_counter()
+        if self.config.robot_hand != ROBOT_HAND_NONE:
+            result.robot = self.robot_stage()(result, cloud.points + torch.as_tensor(
+                cloud.centre, dtype=cloud.points.dtype, device=cloud.points.device), cloud.normals)
         t_end = time.perf_counter()
         result.timings = {'preprocess_s': t_pre - t_start, 'sampling_s': t_samp - t_pre,
                           'refinement_s': t_ref - t_samp, 'metrics_s': t_met - t_ref,
                           'total_s': t_end - t_start}
+        if result.robot is not None:
+            result.timings['robot_s'] = t_end - t_robot
         return result
+
+    def robot_stage(self) -> RobotStage:
+        """The :class:`RobotStage` of ``config.robot_hand`` (built on first use, then cached
+        per robot hand)."""
+        name = self.config.robot_hand
+        stages = self.__dict__.setdefault('_robot_stages', {})
+        if name not in stages:
+            stages[name] = RobotStage(name, self.hand)
+        return stages[name]
 
     def _scene_fields(self, result: 'GraspResult', scene: Scene, cloud: ObjectCloud,
                       controls: Controls, plane, clearance: torch.Tensor) -> None:
@@ -438,11 +463,30 @@ def scene_arrays(result: GraspResult) -> dict:
             'warnings': np.asarray([str(w) for w in result.warnings], dtype=np.str_).reshape(-1)}
 
 
+def robot_arrays(robot: RobotGrasps) -> dict:
+    """The :data:`ROBOT_NPZ_KEYS` arrays (and ``robot_metric_<name>``) of robot grasps."""
+    out = {'robot_hand': np.asarray(str(robot.hand), dtype=np.str_),
+           'robot_joint_names': np.asarray([str(n) for n in robot.joint_names], dtype=np.str_),
+           'robot_joint_positions': np.asarray(robot.joint_positions, np.float32),
+           'robot_base_pose': np.asarray(robot.base_pose, np.float32),
+           'robot_hand_vertices': np.asarray(robot.vertices, np.float32),
+           'robot_hand_faces': np.asarray(robot.faces, np.int64),
+           'robot_fingertip_names': np.asarray([str(n) for n in robot.fingertip_names],
+                                               dtype=np.str_),
+           'robot_fingertips': np.asarray(robot.fingertips, np.float32)}
+    for key in robot.metrics[0] if robot.metrics else ():
+        vals = [row[key] for row in robot.metrics]
+        dtype = np.bool_ if isinstance(vals[0], (bool, np.bool_)) else np.float32
+        out[f'robot_metric_{key}'] = np.asarray(vals, dtype=dtype)
+    return out
+
+
 def to_npz_dict(result: GraspResult) -> dict:
     """Plain numeric / unicode arrays (no pickled objects) for ``numpy.savez``.
 
     Keys :data:`NPZ_KEYS`, plus ``metric_<name> (N,)`` for every metric, ``timing_<stage>``
-    scalars and ``sampled_<control>`` for the controls that were drawn. ``joint_names (16,)``
+    scalars, ``sampled_<control>`` for the controls that were drawn and, with robot grasps,
+    :data:`ROBOT_NPZ_KEYS` and ``robot_metric_<name> (N,)``. ``joint_names (16,)``
     are the hand's joints in MANO order; ``joint_positions (N, 48)`` is the flattened pose with
     column names ``joint_position_names (48,)``.
     """
@@ -482,6 +526,8 @@ def to_npz_dict(result: GraspResult) -> dict:
         vals = [row[key] for row in rows]
         dtype = np.bool_ if isinstance(vals[0], (bool, np.bool_)) else np.float32
         out[f'metric_{key}'] = np.asarray(vals, dtype=dtype)
+    if result.robot is not None:
+        out.update(robot_arrays(result.robot))
     if result.pre_grasp_translation is not None:
         for key in PRE_GRASP_NPZ_KEYS:
             dtype = np.bool_ if key == 'pre_grasp_clear' else np.float32
