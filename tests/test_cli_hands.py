@@ -93,3 +93,16 @@ def test_the_client_npz_carries_the_robot_block():
     line = robot_line(result)
     assert 'allegro_right' in line and '2.0 mm' in line and 'a +0.10' in line
     assert robot_npz_dict({'grasps': [{}]}) == {} and robot_line({'grasps': []}) is None
+
+
+def test_generate_with_a_robot_hand_writes_the_robot_arrays(tmp_path, capsys):
+    right_obj, _ = _clouds(tmp_path)
+    assert _generate(right_obj, tmp_path / 'robot.npz', '--direction', '0.2', '0', '-1',
+                     '--robot-hand', 'allegro_right') == 0
+    assert 'robot hand allegro_right' in capsys.readouterr().out
+    d = np.load(tmp_path / 'robot.npz')
+    n, j = d['robot_joint_positions'].shape
+    assert (n, j) == (2, len(d['robot_joint_names'])) and str(d['robot_hand']) == 'allegro_right'
+    assert d['robot_base_pose'].shape == (2, 4, 4) and d['robot_fingertips'].shape == (2, 4, 3)
+    assert d['robot_hand_vertices'].shape[0] == 2 and d['robot_hand_faces'].shape[1] == 3
+    assert str(d['hand_side']) == 'right' and d['robot_metric_max_penetration_m'].shape == (2,)

@@ -204,3 +204,60 @@ def test_a_left_request_with_a_robot_hand_is_refused_by_name(robot):
                          timeout=10.0)
     assert (res['status'], res['error_code']) == ('error', 'invalid_request')
     assert "hand_side='left'" in res['error'] and "robot_hand='allegro_right'" in res['error']
+
+
+# ------------------------------------------------------------------ the real robot stage
+
+@pytest.fixture(scope='module')
+def real_robot(ros):
+    """A node whose own pipeline retargets to the shipped Allegro hand (core robot stage)."""
+    node, topics = _node(ros, '/allegro', [Parameter('robot_hand', value='allegro_right'),
+                                           Parameter('checkpoint', value='none')])
+    sinks = _robot_sinks(ros, '/allegro')
+    topics.wait_connected(node)
+    assert ros.spin_until(lambda: node.out.robot_marker_pub.get_subscription_count() >= 1, 10.0)
+    return node, topics, sinks
+
+
+def test_the_robot_stage_end_to_end_on_topics_json_and_action(real_robot):
+    from rclpy.action import ActionClient
+    from geometry_msgs.msg import Vector3
+    GenerateGrasps = pytest.importorskip('dcgrasp_interfaces.action').GenerateGrasps
+    node, topics, sinks = real_robot
+    res, _, _, _ = _serve(node, topics, cloud(), {'request_id': 'allegro', 'num_samples': 2,
+                                                  'seed': 3, 'direction': [0.0, 0.0, -1.0],
+                                                  'root_distance': 0.07})
+    assert topics.ros.spin_until(lambda: all(sinks.values()), 20.0), {k: len(v) for k, v in sinks.items()}
+    robot, b = res['robot'], res['best_index']
+    assert robot['hand'] == 'allegro_right' and len(robot['joint_names']) == 16
+    assert len(robot['fingertip_names']) == 4 and robot['mesh_kind'] in ('collision', 'visual')
+    block = res['grasps'][b]['robot']
+    assert len(block['joint_positions']) == 16 and len(block['fingertips']) == 4
+    assert {'max_penetration_m', 'fingertips_in_contact', 'fingertip_error_m'} <= set(block['metrics'])
+    js, ps, mk = (sinks[t][-1] for t in ('robot_joint_states', 'robot_base_pose', 'robot_marker'))
+    assert list(js.name) == robot['joint_names']
+    np.testing.assert_allclose(js.position, block['joint_positions'], atol=1e-6)
+    np.testing.assert_allclose([ps.pose.position.x, ps.pose.position.y, ps.pose.position.z],
+                               block['base_pose']['position'], atol=1e-6)
+    tri = np.array([[p.x, p.y, p.z] for p in mk.points])
+    assert len(tri) % 3 == 0 and len(tri) > 300
+    assert np.linalg.norm(tri.mean(0) - [0.25, -0.1, 0.05]) < 0.25       # near the object
+    # the action: the same request as a goal gives the same robot grasps, typed
+    client = ActionClient(topics.ros.tester, GenerateGrasps, '/allegro/generate_grasps')
+    assert client.wait_for_server(timeout_sec=10.0)
+    sent = client.send_goal_async(GenerateGrasps.Goal(
+        direction=Vector3(x=0.0, y=0.0, z=-1.0), root_distance=0.07, num_samples=2, seed=3))
+    assert topics.ros.spin_until(sent.done, 20.0)
+    done = sent.result().get_result_async()
+    assert topics.ros.spin_until(done.done, 120.0)
+    out = done.result().result
+    assert out.status == 'ok', out.error
+    assert out.robot_hand == 'allegro_right' and list(out.robot_fingertip_names) == robot['fingertip_names']
+    g = out.grasps[b]
+    assert list(g.robot_joint_names) == robot['joint_names']
+    np.testing.assert_allclose(g.robot_joint_positions, block['joint_positions'], atol=1e-6)
+    np.testing.assert_allclose([[p.x, p.y, p.z] for p in g.robot_fingertips], block['fingertips'],
+                               atol=1e-6)
+    metrics = dict(zip(g.robot_metric_names, g.robot_metric_values))
+    assert metrics['max_penetration_m'] == pytest.approx(block['metrics']['max_penetration_m'], abs=1e-6)
+    client.destroy()
