@@ -41,7 +41,7 @@ METRIC_FIELDS = {
 }
 """Per-grasp metric (core ``GraspQuality`` / JSON ``metrics`` key) -> its Grasp field; any
 other metric goes to ``metric_names`` / ``metric_values``."""
-TIMING_FIELDS = ('preprocess_s', 'sampling_s', 'refinement_s', 'metrics_s', 'total_s',
+TIMING_FIELDS = ('preprocess_s', 'sampling_s', 'refinement_s', 'metrics_s', 'robot_s', 'total_s',
                  'queue_wait_s', 'node_total_s')
 STAGE_SPANS = {'queued': (0.0, 0.0), 'preprocess': (0.0, 0.05), 'sampling': (0.05, 0.45),
                'refinement': (0.45, 0.95), 'metrics': (0.95, 1.0)}

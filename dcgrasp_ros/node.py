@@ -336,6 +336,7 @@ class GraspNode(Node):
             'model': f'{getattr(self.pipeline, "generator_name", "?")} (checkpoint: '
                      f'{getattr(self.pipeline, "checkpoint_path", None) or "none"})',
             'device': str(self.settings.pipeline.device),
+            'robot_hand': self.settings.robot_hand,
             'queue_depth': str(waiting), 'queue_length': str(self.worker.queue.maxsize),
             'intake_depth': str(self.intake.waiting()), 'in_flight': str(int(busy_now)),
             'last_latency_s': 'none' if latency is None else f'{latency:.3f}',

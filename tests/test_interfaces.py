@@ -87,7 +87,7 @@ GOAL_FIELDS = {
     'support_plane': 'sequence<double>',
     'hand_side': 'string',
 }
-TIMING_FIELDS = ('preprocess_s', 'sampling_s', 'refinement_s', 'metrics_s', 'total_s',
+TIMING_FIELDS = ('preprocess_s', 'sampling_s', 'refinement_s', 'metrics_s', 'robot_s', 'total_s',
                  'queue_wait_s', 'node_total_s')
 RESULT_FIELDS = {
     'header': 'std_msgs/Header',
@@ -302,7 +302,7 @@ def test_serialization_keeps_the_values():
     assert h.robot_joint_names == g.robot_joint_names and h.robot_fingertips == g.robot_fingertips
     assert (back.hand_side, back.robot_hand) == ('left', 'allegro_right')
     assert back.seed == 987654321012 and back.best_index == 7 and back.num_cloud_points == 2048
-    assert abs(back.node_total_s - 0.07) < 1e-15
+    assert abs(back.node_total_s - 0.01 * len(TIMING_FIELDS)) < 1e-15
     assert back.grasps[0].joint_state.header.frame_id == 'camera_color_optical_frame'
     res.grasps[0].table_clearance = math.nan      # NaN: no support plane
     assert math.isnan(deserialize_message(serialize_message(res),

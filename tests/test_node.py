@@ -362,6 +362,7 @@ def test_diagnostics_report_model_device_queue_latency_and_counts(ros, grasp, go
         assert ros.spin_until(lambda: seen, 3.0), 'no /diagnostics status within 3 s (1 Hz)'
         values = seen[-1]
         assert values['device'] == 'cpu' and values['model'].startswith(node.pipeline.generator_name)
+        assert values['robot_hand'] == 'none'
         assert values['queue_depth'] == '0' and values['queue_length'] == str(node.settings.queue_length)
         assert int(values['ok']) == before['ok'] + 1
         assert int(values['error']) == before['error'] + 1

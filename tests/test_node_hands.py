@@ -253,6 +253,7 @@ def test_the_robot_stage_end_to_end_on_topics_json_and_action(real_robot):
     out = done.result().result
     assert out.status == 'ok', out.error
     assert out.robot_hand == 'allegro_right' and list(out.robot_fingertip_names) == robot['fingertip_names']
+    assert out.robot_s > 0.0 and out.total_s >= out.robot_s
     g = out.grasps[b]
     assert list(g.robot_joint_names) == robot['joint_names']
     np.testing.assert_allclose(g.robot_joint_positions, block['joint_positions'], atol=1e-6)
