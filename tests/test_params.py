@@ -209,6 +209,8 @@ def test_robot_hand_is_a_read_only_parameter_derived_from_the_pipeline_config(pa
     assert P.build_settings({}).robot_hand == 'none'
     s = P.build_settings({'robot_hand': 'allegro_right'})
     assert s.robot_hand == s.pipeline.robot_hand == 'allegro_right'
+    with pytest.raises(ValueError, match="robot_hand='no_such_hand'"):
+        P.build_settings({'robot_hand': 'no_such_hand'})          # refused at start-up
     node, guard, _ = param_node
     assert node.describe_parameter('robot_hand').read_only
     r = node.set_parameters([Parameter('robot_hand', value='fourier_right')])[0]
