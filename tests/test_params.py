@@ -205,7 +205,7 @@ def test_robot_hand_is_a_read_only_parameter_derived_from_the_pipeline_config(pa
     after start-up: the node creates the grasp/robot_* topics from it."""
     spec = {s.name: s for s in P.all_specs()}['robot_hand']
     assert spec.path == ('robot_hand',) and spec.default == 'none' and spec.read_only
-    assert spec.type == ParameterType.PARAMETER_STRING and 'URDF' in spec.description
+    assert spec.type == ParameterType.PARAMETER_STRING and 'urdf' in spec.description.lower()
     assert P.build_settings({}).robot_hand == 'none'
     s = P.build_settings({'robot_hand': 'allegro_right'})
     assert s.robot_hand == s.pipeline.robot_hand == 'allegro_right'
