@@ -208,7 +208,7 @@ class NodeSettings:
 
     @property
     def robot_hand(self) -> str:
-        """The pipeline's robot hand ('none', a shipped hand's name or a URDF path)."""
+        """The pipeline's robot hand ('none', a shipped hand's name, a spec .json or a .urdf)."""
         return str(getattr(self.pipeline, 'robot_hand', 'none') or 'none')
 
     def default_viewpoint(self):

@@ -4,7 +4,9 @@ The object is used in its own file frame, scaled about the file's origin (never 
 every array in the .npz is in that frame, metres. See ``core.pipeline.to_npz_dict`` for the
 keys. A mesh file is a complete object (no viewpoint unless --viewpoint); a cloud file (a single
 depth view) is oriented towards --viewpoint when given. --support-plane keeps hand and forearm
-above the table (see ``core.pipeline.scene``).
+above the table (see ``core.pipeline.scene``). --hand-side left gives left hands (the mirror
+image of right grasps on the mirrored object, ``core.pipeline.handedness``); --robot-hand also
+retargets every grasp to a robot hand and refines it (``robot_*`` arrays).
 """
 from __future__ import annotations
 
@@ -37,7 +39,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         'right grasp on the mirrored object (core.pipeline.handedness)')
     p.add_argument('--robot-hand', default='none', metavar='NAME|URDF',
                    help="also retarget every grasp to a robot hand and refine it: 'allegro_right', "
-                        "'fourier_right' or a URDF path; default 'none' (right hands only)")
+                        "'fourier_right', a retargeting spec .json, or a .urdf with its "
+                        "'<name>.retarget.json' beside it; default 'none' (right hands only)")
     p.add_argument('--checkpoint', default=None, metavar='DIR',
                    help="diffusion checkpoint directory (default: the shipped weights; 'none': "
                         'placement candidates + refinement only)')
