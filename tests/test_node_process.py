@@ -164,6 +164,25 @@ def test_installed_node_over_dds_then_client_then_clean_sigint(node_process):
     best = result['grasps'][result['best_index']]
     np.testing.assert_allclose(npz['root'][0], best['root'], atol=1e-5)
     assert (out / 'grasp.png').stat().st_size > 1000
+    assert result['hand_side'] == 'right' and str(npz['hand_side']) == 'right'
+
+    # a left hand from the client: the npz is rebuilt with the left hand model
+    left_out = log_dir / 'client_left'
+    client = subprocess.run(
+        [str(installed_executable('grasp_client')), '--object', str(obj), '--frame', 'obj',
+         '--direction', '0', '0', '-1', '--root-distance', '0.05', '--num', '1', '--seed', '3',
+         '--hand-side', 'left', '--no-render', '--timeout', '60', '--out-dir', str(left_out),
+         '--ros-args', '-r', f'__ns:={NS}'],
+        env=ros_env(log_dir), capture_output=True, text=True, timeout=120)
+    assert client.returncode == 0, client.stdout + client.stderr
+    left = json.loads((left_out / 'result.json').read_text())
+    assert left['status'] == 'ok' and left['hand_side'] == 'left'
+    npz = np.load(left_out / 'grasp.npz', allow_pickle=False)
+    assert str(npz['hand_side']) == 'left'
+    best = left['grasps'][left['best_index']]
+    np.testing.assert_allclose(npz['keypoints'][0], best['keypoints'], atol=1e-5)
+    tips = npz['hand_vertices'][0][npz['direction_vertex_ids']].mean(0)   # the rebuilt left mesh
+    assert np.linalg.norm(tips - np.asarray(best['root'])) < 0.2
 
     # SIGINT: clean exit, no traceback
     proc.send_signal(signal.SIGINT)
