@@ -45,15 +45,14 @@ from dcgrasp_ros.core.robot.spec import SEGMENT_NAMES
 from dcgrasp_ros.core.robot.surface import RobotSurface
 
 __all__ = ['RobotRefineConfig', 'RobotRefiner', 'ObjectCloud', 'profile_correspondence',
-           'FINGERTIP_PAD_RADIUS_M']
+           'fingertip_pads', 'FINGERTIP_PAD_RADIUS_M', 'NEAR_M', 'PROFILE_ROWS']
 
 PROFILE_ROWS = 48
 """Profile vertices per grasp the energy keeps: those of the largest weights ``w_i`` (the others
 weigh less than ``exp(-delta D^2)`` of the 48th, e.g. < 0.01 for D > 3 cm)."""
-NEAR_M = 0.02
-"""Collision look-ups stop at this distance: a sample farther from every object point is outside."""
-CONTACT_REACH_M = 0.04
-"""A fingertip pad this near the object is pulled onto it (the contact term)."""
+NEAR_M = 0.025
+"""Surface look-ups stop at this distance: a sample farther from every object point is outside
+(not in collision), and a fingertip pad this near the object is pulled onto it (contact)."""
 FINGERTIP_PAD_RADIUS_M = 0.02
 """A fingertip's pad: the surface samples of the link carrying the fingertip within this
 distance of the fingertip frame."""
@@ -62,7 +61,7 @@ distance of the fingertip frame."""
 @dataclass(frozen=True)
 class RobotRefineConfig:
     """Weights and solver settings of :class:`RobotRefiner` (module docstring)."""
-    iterations: int = setting(15, low=0, high=500, description='Levenberg-Marquardt iterations (at most).')
+    iterations: int = setting(12, low=0, high=500, description='Levenberg-Marquardt iterations (at most).')
     w_ge: float = setting(4.0, low=0.0, high=1e6, description='Weight of the Distance-Profile term.')
     w_col: float = setting(50.0, low=0.0, high=1e6, description='Weight of the collision term.')
     w_tip: float = setting(0.3, low=0.0, high=1e6, description='Weight of the fingertip term.')
@@ -90,7 +89,7 @@ class ObjectCloud:
     (cells of ``near_m / 2``, dilated by two cells: every point within ``near_m`` of the
     cloud lies in a marked cell)."""
 
-    def __init__(self, points: Tensor, normals: Tensor, near_m: float = 0.02):
+    def __init__(self, points: Tensor, normals: Tensor, near_m: float = NEAR_M):
         from scipy.spatial import cKDTree
         self.points, self.normals = points, normals
         self.tree = cKDTree(points.detach().double().cpu().numpy())
@@ -176,6 +175,25 @@ class _Lookups:
         return sd, n
 
 
+def fingertip_pads(rt: Retargeter, surface: RobotSurface) -> list[Tensor]:
+    """Sample indices of every fingertip's pad (:data:`FINGERTIP_PAD_RADIUS_M`): the samples of
+    the link carrying the fingertip (its own link, or its parent when it has no geometry)
+    within that distance of the fingertip frame at rest."""
+    fk, model = rt.fk, rt.model
+    poses = fk(rt.q_rest[None])
+    samples, _ = surface.posed_samples(poses)
+    pads = []
+    for name in rt.tip_links:
+        link = fk.link_index(name)
+        joint = next(j for j in model.joints if j.child == name)
+        carrier = [link] if bool((surface.samples.links == link).any()) \
+            else [fk.link_index(joint.parent)]
+        ids = surface.link_samples(carrier)
+        near = (samples[0, ids] - poses[0, link, :3, 3]).norm(dim=-1) < FINGERTIP_PAD_RADIUS_M
+        pads.append(ids[near] if bool(near.any()) else ids)
+    return pads
+
+
 def profile_correspondence(surface: RobotSurface, spec_segments, vertex_segment: np.ndarray,
                            human_vertices: Tensor, poses: Tensor) -> Tensor:
     """Robot sample index per human profile vertex (-1: its segment has no robot links).
@@ -220,26 +238,10 @@ class RobotRefiner:
         fk = retargeter.fk
         self.tips = LinkPoints(torch.tensor([fk.link_index(n) for n in retargeter.tip_links]),
                                torch.zeros(len(retargeter.tip_links), 3, dtype=fk.origins.dtype))
-        self.pads = self._pads()
+        self.pads = fingertip_pads(retargeter, surface)
         width = max(len(p) for p in self.pads)
         self.pad_ids = torch.stack([torch.cat([p, p[:1].expand(width - len(p))])
                                     for p in self.pads])                          # (F, m)
-
-    def _pads(self) -> list[Tensor]:
-        """Sample indices of every fingertip's pad (:data:`FINGERTIP_PAD_RADIUS_M`)."""
-        fk, model = self.rt.fk, self.rt.model
-        poses = fk(self.rt.q_rest[None])
-        samples, _ = self.surface.posed_samples(poses)
-        pads = []
-        for name in self.rt.tip_links:
-            link = fk.link_index(name)
-            joint = next(j for j in model.joints if j.child == name)
-            carrier = [link] if bool((self.surface.samples.links == link).any()) \
-                else [fk.link_index(joint.parent)]
-            ids = self.surface.link_samples(carrier)
-            near = (samples[0, ids] - poses[0, link, :3, 3]).norm(dim=-1) < FINGERTIP_PAD_RADIUS_M
-            pads.append(ids[near] if bool(near.any()) else ids)
-        return pads
 
     def targets(self, q_ret: Tensor, base: Tensor, human_vertices: Tensor, human_profile: Tensor,
                 vertex_segment: np.ndarray, human_tips: Tensor) -> _Targets:
@@ -254,41 +256,44 @@ class RobotRefiner:
         w = w / w.sum(1, keepdim=True).clamp_min(1e-9)
         return _Targets(ids.clamp_min(0), d, w, human_tips, q_ret)
 
-    def _collision(self, poses: Tensor, look: '_Lookups') -> Normal:
-        """The collision term's normal equations: rows only for the penetrating samples
-        (distances computed only for the samples that have object points within ``NEAR_M``)."""
-        cfg, fk, surf = self.config, self.rt.fk, self.surface
-        s, _ = surf.posed_samples(poses)                                          # (B, Q, 3)
-        idx = look.neighbours('collision', s, cfg.sign_neighbours, NEAR_M)        # (B, Q, k)
+    def _surface_distances(self, poses: Tensor, look: '_Lookups') -> tuple[Tensor, Tensor, Tensor]:
+        """Posed samples ``(B, Q, 3)``, their robust signed distances ``(B, Q)`` (``NEAR_M``
+        for samples with no object point that near) and normals ``(B, Q, 3)``; distances are
+        computed only for the samples that have object points within ``NEAR_M``."""
+        k = self.config.sign_neighbours
+        s, _ = self.surface.posed_samples(poses)                                  # (B, Q, 3)
+        idx = look.neighbours('surface', s, k, NEAR_M)                            # (B, Q, k)
         b, i = torch.nonzero((idx < look.obj.points.shape[0]).any(-1), as_tuple=True)
-        sd, n, _ = look.obj.signed(s[b, i][None], cfg.sign_neighbours, NEAR_M, idx[b, i][None])
-        depth = cfg.clearance_m - sd[0]                                           # (n,)
-        hit = depth > 0
-        b, i, depth, n = b[hit], i[hit], depth[hit], n[0, hit]
-        J = sparse_point_jacobian(fk, poses, b, surf.samples.links[i], s[b, i], True)  # (n, 3, D)
-        w = cfg.w_col ** 0.5
-        return sparse_normal_equations(b, -w * depth, w * torch.einsum('nc,ncd->nd', n, J),
-                                       s.shape[0])
+        sd_near, n_near, _ = look.obj.signed(s[b, i][None], k, NEAR_M, idx[b, i][None])
+        sd = torch.full(s.shape[:2], NEAR_M, dtype=s.dtype)
+        n = torch.zeros_like(s)
+        sd[b, i], n[b, i] = sd_near[0], n_near[0]
+        return s, sd, n
 
-    def _contact(self, poses: Tensor, obj: '_Lookups') -> Normal:
+    def _collision(self, poses: Tensor, s: Tensor, sd: Tensor, n: Tensor) -> Normal:
+        """The collision term's normal equations: rows only for the penetrating samples."""
+        cfg = self.config
+        depth = cfg.clearance_m - sd                                              # (B, Q)
+        b, i = torch.nonzero(depth > 0, as_tuple=True)
+        J = sparse_point_jacobian(self.rt.fk, poses, b, self.surface.samples.links[i], s[b, i],
+                                  True)                                           # (n, 3, D)
+        w = cfg.w_col ** 0.5
+        return sparse_normal_equations(b, -w * depth[b, i],
+                                       w * torch.einsum('nc,ncd->nd', n[b, i], J), s.shape[0])
+
+    def _contact(self, poses: Tensor, s: Tensor, sd: Tensor, n: Tensor) -> Normal:
         """The fingertip contact term: per fingertip, the pad sample nearest the object (when
-        within ``CONTACT_REACH_M``) pulled to ``clearance_m``."""
-        cfg, fk, surf = self.config, self.rt.fk, self.surface
-        ids = self.pad_ids                                                        # (F, m)
-        pts = LinkPoints(surf.samples.links[ids], surf.samples.local[ids])
-        T = poses[:, pts.links]                                                   # (B, F, m, 4, 4)
-        s = (T[..., :3, :3] @ pts.local[..., None])[..., 0] + T[..., :3, 3]        # (B, F, m, 3)
-        B, F, m = s.shape[:3]
-        sd, n = obj.signed('contact', s.reshape(B, F * m, 3), cfg.sign_neighbours,
-                           CONTACT_REACH_M)
-        sd, n = sd.reshape(B, F, m), n.reshape(B, F, m, 3)
-        best, arg = sd.min(-1)                                                    # (B, F)
-        b, f = torch.nonzero(best < CONTACT_REACH_M, as_tuple=True)
-        k = arg[b, f]
-        J = sparse_point_jacobian(fk, poses, b, pts.links[f, k], s[b, f, k], True)  # (n, 3, D)
+        within ``NEAR_M``) pulled to ``clearance_m``."""
+        cfg = self.config
+        pad_sd = sd[:, self.pad_ids]                                              # (B, F, m)
+        best, arg = pad_sd.min(-1)                                                # (B, F)
+        b, f = torch.nonzero(best < NEAR_M, as_tuple=True)
+        i = self.pad_ids[f, arg[b, f]]                                            # (n,) samples
+        J = sparse_point_jacobian(self.rt.fk, poses, b, self.surface.samples.links[i], s[b, i],
+                                  True)                                           # (n, 3, D)
         w = cfg.w_contact ** 0.5
         return sparse_normal_equations(b, w * (best[b, f] - cfg.clearance_m),
-                                       w * torch.einsum('nc,ncd->nd', n[b, f, k], J), B)
+                                       w * torch.einsum('nc,ncd->nd', n[b, i], J), s.shape[0])
 
     def _profile(self, poses: Tensor, q: Tensor, look: '_Lookups', tg: _Targets) -> Normal:
         """The Distance-Profile term (k = 1: the paper's signed distance)."""
@@ -314,7 +319,8 @@ class RobotRefiner:
                 t, point_jacobian(fk, poses, self.tips, t, True), tg.tips,
                 torch.full(t.shape[:2], cfg.w_tip, dtype=t.dtype)))
             eq = eq + normal_equations(*prior_rows(q, tg.q_ret, cfg.w_prior, dims))
-            return eq + self._collision(poses, look) + self._contact(poses, look)
+            surface = self._surface_distances(poses, look)
+            return eq + self._collision(poses, *surface) + self._contact(poses, *surface)
         return linearise
 
     def refine(self, q: Tensor, base: Tensor, obj: ObjectCloud, targets: _Targets,
