@@ -76,7 +76,7 @@ class RobotRefineConfig:
         object pulled onto it).""")
     sign_neighbours: int = setting(4, low=1, high=16,
                                    description='Object neighbours that must agree on "inside".')
-    nn_refresh: int = setting(2, low=1, high=100, description="""
+    nn_refresh: int = setting(3, low=1, high=100, description="""
         Neighbours are looked up again on every nn_refresh-th linearisation (reused between).""")
 
     def __post_init__(self):
