@@ -203,3 +203,47 @@ def test_retargeting_recovers_the_robots_own_keypoints():
     assert thumb in rt.human_ids.tolist()
     with pytest.raises(ValueError, match='hand_length_m'):
         rt.retarget(kw, torch.zeros(4), W)
+
+
+@pytest.mark.parametrize('name', sorted(SHIPPED_HANDS))
+def test_point_jacobian_matches_autograd(name):
+    """The geometric Jacobian of points fixed on random links equals autograd's."""
+    fk = RobotKinematics(shipped_urdf(name), dtype=torch.float64)
+    gen = torch.Generator().manual_seed(1)
+    links = torch.randint(0, len(fk.link_names), (40,), generator=gen)
+    local = 0.02 * torch.randn(40, 3, generator=gen, dtype=torch.float64)
+    q = torch.rand(1, fk.num_joints, generator=gen, dtype=torch.float64)
+
+    def points(x):
+        T = fk(x)[:, links]
+        return (T[..., :3, :3] @ local[..., None])[..., 0] + T[..., :3, 3]      # (1, 40, 3)
+    want = torch.autograd.functional.jacobian(lambda x: points(x)[0], q)[:, :, 0]   # (40, 3, J)
+    got = fk.point_jacobian(fk(q), links, points(q))[0]
+    assert torch.allclose(got, want, atol=1e-12)
+
+
+def test_solver_reaches_a_reachable_target_within_the_limits(chain):
+    """Levenberg-Marquardt on the 2-link chain: the tip reaches points made by the chain
+    itself, and targets needing joints beyond the limits end within them."""
+    from dcgrasp_ros.core.robot.solver import (LinkPoints, normal_equations, point_jacobian,
+                                               point_rows, posed_points, solve)
+    fk = RobotKinematics(chain, dtype=torch.float64)
+    tip = LinkPoints(torch.tensor([fk.link_index('tip')]), torch.zeros(1, 3, dtype=torch.float64))
+    q_true = torch.tensor([[0.7, -1.2, 0.0], [0.3, 0.45, 0.0]], dtype=torch.float64)
+    target = posed_points(fk(q_true), tip)[0]                                   # (2, 1, 3)
+    base = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+
+    def lin(q, b):
+        poses = fk(q, b)
+        p, _ = posed_points(poses, tip)
+        return normal_equations(*point_rows(p, point_jacobian(fk, poses, tip, p, False), target,
+                                            torch.ones(1, dtype=torch.float64)))
+    start = torch.tensor([[0.1, -0.3, 0.0]], dtype=torch.float64).repeat(2, 1)   # not singular
+    out = solve(fk, start, base, lin, 50, tolerance=0.0)
+    assert torch.allclose(posed_points(fk(out.q), tip)[0], target, atol=1e-6)
+    far = target.clone()
+    far[0, 0] = torch.tensor([0.0, 0.5, 0.1], dtype=torch.float64)           # needs elbow < -2.5
+    far[1, 0] = torch.tensor([0.5, 0.0, 0.1], dtype=torch.float64)
+    target.copy_(far)
+    out = solve(fk, start, base, lin, 50)
+    assert (out.q[:, 1] >= -2.5 - 1e-12).all() and (out.q[:, 1] <= 0.5 + 1e-12).all()

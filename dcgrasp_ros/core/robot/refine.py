@@ -4,28 +4,36 @@ The DCGrasp refinement (paper Sec. 3.3) moves the human hand so that its Distanc
 matches the generated one without penetrating the object. :class:`RobotRefiner` does the same
 for a robot hand, over its joint values ``q`` and its base pose, with the energy
 
-    E = w_ge   sum_i w_i (d(r_i) - D_i)^2 / sum_i w_i          (profile, w_i = exp(-delta D_i^2))
-      + w_col  sum_s max(-d_K(s) - tau, 0)^2                    (collision of the link surfaces)
-      + w_tip  sum_f ||t_f - h_f||^2                            (fingertips near the human ones)
-      + w_prior ||q - q_ret||^2                                 (the retargeted finger shape)
+    E = w_ge      sum_i w_i (d(r_i) - D_i)^2 / sum_i w_i       (profile, w_i = exp(-delta D_i^2))
+      + w_col     sum_s max(c - d_K(s), 0)^2                    (collision of the link surfaces)
+      + w_contact sum_f (min_{s in pad f} d_K(s) - c)^2         (fingertip pads within NEAR_M)
+      + w_tip     sum_f ||t_f - h_f||^2                         (fingertips near the human ones)
+      + w_prior   ||q - q_ret||^2                               (the retargeted finger shape)
 
 subject to the joint limits (every iterate is clamped into them), where
 
 * ``D_i`` is the human grasp's Distance Profile: the signed distance of human profile vertex
-  ``i`` to the object (clamped at 0), and ``r_i`` its robot point: fixed once, after
+  ``i`` to the object (at least ``c``), and ``r_i`` its robot point: fixed once, after
   retargeting, as the robot surface sample nearest to the human vertex among the samples on
   the robot links of the vertex's hand segment (``RobotHandSpec.segments``; the segment is the
   joint that moves the vertex most, by the skinning weights); vertices of a segment the robot
-  does not have (Allegro's pinky) are left out;
+  does not have (Allegro's pinky) are left out, and only the :data:`PROFILE_ROWS` of the
+  largest weights are kept;
 * ``d(x) = <n, x - o>`` is the paper's signed distance to the nearest object point ``o`` with
   normal ``n``; ``d_K`` its robust variant for collisions, the largest of the point-to-plane
   distances to the ``sign_neighbours`` nearest object points (inside only when all agree, as
-  ``refinement.energy.robust_signed_distance``);
-* ``s`` are the surface samples of the robot's collision meshes (``robot.surface``), ``t_f``
-  the robot fingertips and ``h_f`` the human fingertips (cloud frame).
+  ``refinement.energy.robust_signed_distance``), looked up only within :data:`NEAR_M`;
+* ``c = clearance_m``: a margin for the cloud's sampling (the true surface lies between the
+  cloud's points);
+* ``s`` are the surface samples of the robot's collision meshes (``robot.surface``); a
+  fingertip's pad is the samples of the link carrying it within :data:`FINGERTIP_PAD_RADIUS_M`
+  of the fingertip frame; ``t_f`` are the robot fingertips and ``h_f`` the human fingertips.
+  The contact term is what makes the robot touch with its fingertip pads: human grasps touch
+  with the finger pads, rarely with the very tips the retargeting matches.
 
 The energy is minimised by the batched Levenberg-Marquardt solver of ``robot.solver`` (analytic
-Jacobians, neighbours looked up again at every linearisation with a scipy k-d tree).
+Jacobians); the neighbours (a scipy k-d tree, screened by an occupancy grid) are looked up
+again on every ``nn_refresh``-th linearisation and reused in between.
 """
 from __future__ import annotations
 

@@ -10,8 +10,11 @@ No autograd is involved.
 
 One step per grasp solves ``(H + lambda diag(H) + eps I) delta = -g`` with ``H = J^T J``,
 ``g = J^T r``; the step is kept (and ``lambda`` divided by 3) when the energy decreased, else
-``lambda`` is multiplied by 4. Joint values are clamped to the limits after every step (a
-projected Gauss-Newton step), so every iterate respects them.
+``lambda`` is multiplied by 4. A step moves a joint by at most :data:`MAX_JOINT_STEP` and the
+base by at most :data:`MAX_ROTATION_STEP` / :data:`MAX_TRANSLATION_STEP_M`; joint values are
+clamped to the limits after every step (a projected Gauss-Newton step), so every iterate
+respects them. The solve stops after ``iterations`` steps, or earlier when two steps in a row
+lower the batch's total energy by less than ``tolerance`` (relative).
 """
 from __future__ import annotations
 
@@ -161,8 +164,7 @@ def _step(fk: RobotKinematics, q: Tensor, base: Tensor, delta: Tensor) -> tuple[
 
 def solve(fk: RobotKinematics, q: Tensor, base: Tensor, linearise: Linearise, iterations: int,
           damping: float = 1e-3, tolerance: float = 1e-3) -> SolveResult:
-    """Levenberg-Marquardt from ``q (B, J)``, ``base (B, 4, 4)`` (module docstring); stops early
-    when no grasp's energy improves by more than ``tolerance`` (relative)."""
+    """Levenberg-Marquardt from ``q (B, J)``, ``base (B, 4, 4)`` (module docstring)."""
     with torch.no_grad():
         q, base = fk.clamp(q), base.clone()
         eq = linearise(q, base)
