@@ -500,8 +500,12 @@ def _action_result(res):
     return res
 
 
-def test_the_action_result_carries_hand_side_conventions_and_robot_fields():
+def test_the_action_result_carries_hand_side_conventions_and_robot_fields(monkeypatch):
     act = pytest.importorskip('dcgrasp_ros.action_conversions')
+    import importlib
+    for module in ('dcgrasp_interfaces.msg._grasp', 'dcgrasp_interfaces.action._generate_grasps'):
+        # as with ROS_PYTHON_CHECK_FIELDS=1: every field's type and size is checked when set
+        monkeypatch.setattr(importlib.import_module(module), 'ros_python_check_fields', '1')
     res = _action_result(_fake_result())
     res.robot, res.hand_side = _robot(), 'right'
     msg = act.result_message(res, act.header('obj'), HAND, 100)
