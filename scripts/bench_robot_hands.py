@@ -63,8 +63,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)            # as the pipeline's cpu_threads default
     cfg = RobotHandsConfig(hands=tuple(args.hands), objects=tuple(args.objects),
                            requests_per_object=args.requests, simulate=not args.no_sim)
+    git = git_revision()                # the code that runs: recorded before the run
     result = run_robot_hands(cfg, gallery=args.gallery)
-    git = git_revision()
     result['git'] = (git['revision'] or 'unknown')[:12] + ('-dirty' if git['dirty'] else '')
     result['created'] = datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     result['command_line'] = 'python scripts/bench_robot_hands.py ' + ' '.join(
