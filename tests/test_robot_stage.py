@@ -145,3 +145,30 @@ def test_a_user_urdf_with_its_spec_gives_the_shipped_hands_grasps(tmp_path, pipe
     (folder / (urdf.stem + SPEC_SUFFIX)).write_text(json.dumps(bad))
     with pytest.raises(ValueError, match='no_such_link'):
         RobotStage(str(urdf), pipeline.hand)
+
+
+def test_a_minimal_spec_without_segments_still_refines(tmp_path, pipeline, result, sphere):
+    """Only wrist, axes and fingertips: no profile correspondences, the collision, contact and
+    fingertip terms still act, within the limits."""
+    spec = _spec_json('allegro_right', str(ROBOTS_DIR / SHIPPED_HANDS['allegro_right']))
+    del spec['segments'], spec['middles']
+    path = tmp_path / 'minimal.json'
+    path.write_text(json.dumps(spec))
+    pts, nrm = sphere
+    got = RobotStage(str(path), pipeline.hand)(result, pts, nrm)
+    assert np.isfinite(got.joint_positions).all()
+    assert all(m['joint_limit_violation'] == 0.0 for m in got.metrics)
+    assert sphere_depth(got.vertices, got.faces).max() < 0.003
+
+
+def test_robot_hand_none_gives_no_robot_grasps(pipeline, sphere):
+    from dataclasses import replace
+    pts, nrm = sphere
+    config = pipeline.config
+    try:
+        pipeline.update_config(replace(config, robot_hand='none'))
+        res = pipeline.generate(pts, nrm, GraspRequest(direction=(0.0, 0.0, -1.0), num_samples=1,
+                                                       seed=3))
+    finally:
+        pipeline.update_config(config)
+    assert res.robot is None and 'robot_s' not in res.timings
