@@ -125,8 +125,10 @@ dcgrasp:
       delta: 5000.0
       # Weight of L_ge (the grasp energy; 1 as in the paper's Eq. 9). Accepted: number >= 0.0.
       w_ge: 1.0
-      # Weight of L_root (m^2). Accepted: number >= 0.0.
-      w_root: 1.0
+      # Weight of L_root (m^2); 3 since the contact attraction (``w_contact``) pulls the hand
+      # towards the surface: the root distance then held as before (BENCHMARKS.md region
+      # peers). Accepted: number >= 0.0.
+      w_root: 3.0
       # Weight of L_reg (rad^2). Accepted: number >= 0.0.
       w_reg: 0.001
       # Weight of L_col (sum of squared excess depths, m^2). Accepted: number >= 0.0.
@@ -137,6 +139,28 @@ dcgrasp:
       # vertices and of the forearm capsule, m^2); active only when a support plane is given.
       # Accepted: number >= 0.0.
       w_table: 100.0
+      # Weight of L_hidden, the hand -> object collision of loop vertices in unknown space
+      # (behind the observed surface along their view ray, ``geometry.visibility``): the
+      # squared excess over ``tau_col`` of their plausible depth ``min(t, T - t)`` (t behind
+      # the observed surface, T the plausible thickness). Active only with a viewpoint; it
+      # replaces the observed-surface collision and profile distance of those vertices, and
+      # the wrist's distance counts the plausible back; 0 turns the visibility-aware distance
+      # off (the observed surface everywhere; the default, because on the single-view
+      # benchmark it did not lower Pen 1 cm yet; docs/ARCHITECTURE.md). Accepted: number >=
+      # 0.0.
+      w_hidden: 0.0
+      # A loop vertex is in unknown space when it lies more than this behind the observed
+      # surface along its view ray (depth noise allowance). Accepted: number in [0.0, 0.05] m.
+      hidden_margin_m: 0.004
+      # Weight of L_contact, the contact attraction: the weighted mean squared gap ``max(D_opt
+      # - D_hat, 0)^2`` of the profile vertices the target puts in contact (``D_hat <
+      # contact_target_m``), so that removing penetration does not pull the contacts away from
+      # the surface (issue 14: the refined grasps held worse than the candidates in the peers'
+      # simulation; BENCHMARKS.md region peers). Accepted: number >= 0.0.
+      w_contact: 5.0
+      # Profile vertices with a target distance below this are the intended contacts of
+      # L_contact. Accepted: number in [0.0, 0.05] m.
+      contact_target_m: 0.01
       # Forearm kept above the support plane: a capsule from the wrist back along the hand's
       # long axis (wrist -> middle knuckle) of this length. Accepted: number in [0.0, 1.0] m.
       forearm_length_m: 0.25

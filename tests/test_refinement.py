@@ -340,3 +340,53 @@ def test_thread_setting_restored(hand, sphere, good):
     before = torch.get_num_threads()
     refine(hand, t, p, beta, prof, rd, pts, nrm, RefinementConfig(iterations=2, cpu_threads=2))
     assert torch.get_num_threads() == before
+
+
+VIEW = (0.5, 0.0, 0.0)          # a sensor on +x: the observed cloud is the sphere's front half
+
+
+def front_half(pts, nrm):
+    seen = ((torch.tensor(VIEW) - pts) * nrm).sum(1) > 0
+    return pts[seen], nrm[seen]
+
+
+def test_hidden_side_grasp_kept_with_the_viewpoint(hand, sphere, good):
+    """A grasp on the sphere's hidden back, refined against the observed front half: without
+    the viewpoint, the back looks deep inside the observed surface and the hand is thrown
+    off; with it (``w_hidden`` > 0), the back is unknown space of plausible thickness 2 R and
+    the grasp stays where it was, clean against the full sphere."""
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    with torch.no_grad():
+        roots = hand(t, p, beta).joints[:, 0]
+    i = int(roots[:, 0].argmin())
+    assert float(roots[i, 0]) < -0.03                       # the hand is on the hidden side
+    sl = slice(i, i + 1)
+    obs, obs_n = front_half(pts, nrm)
+    out = {}
+    cfg = RefinementConfig(w_hidden=20.0)
+    for name, vp in (('view', VIEW), ('none', None)):
+        res = refine(hand, t[sl], p[sl], beta[sl], prof[sl], rd[sl], obs, obs_n, cfg, viewpoint=vp)
+        with torch.no_grad():
+            verts = hand(res.translation, res.pose, beta[sl]).vertices
+        out[name] = (float((res.translation - t[sl]).norm()), float(res.max_penetration_m[0]),
+                     float(penetration_depth(verts, pts, nrm)[0]))
+    moved, reported, true = out['view']
+    assert moved < 0.01 and reported < 0.008 and true < 0.005, out
+    assert out['none'][1] > 0.01 or out['none'][0] > 2 * moved, out  # the observed-only view
+
+
+def test_contact_attraction_pulls_gaps_not_penetration(hand, sphere, good):
+    """L_contact is the mean squared gap of the intended contacts (D_hat < contact_target_m):
+    positive when the hand is lifted off the surface, zero when it is pressed in."""
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    cfg = RefinementConfig()
+    ids = torch.cat([hand.profile_vertex_ids, collision_vertex_ids(hand, cfg.num_collision_vertices)])
+    energy = GraspEnergy(hand, beta, prof, rd, p, pts, nrm, cfg, ids)   # its own profile
+    out = t / t.norm(dim=1, keepdim=True)
+    lifted = energy(t + 0.005 * out, p)['contact']
+    pressed = energy(t - 0.003 * out, p)['contact']
+    far = GraspEnergy(hand, beta, torch.full_like(prof, FAR), rd, p, pts, nrm, cfg, ids)
+    assert bool((lifted > 1e-6).all()) and bool((pressed < 0.1 * lifted).all()), (lifted, pressed)
+    assert bool((far(t + 0.005 * out, p)['contact'] == 0).all())   # no intended contact: off

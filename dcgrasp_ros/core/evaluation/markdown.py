@@ -356,8 +356,9 @@ def speed_markdown(result: dict) -> str:
 # --------------------------------------------------------------------------------------
 SINGLE_VIEW_HEADER = ('| {first} | Pen 1 cm [%] ↓ | Pen 5 mm [%] ↓ | F-Con 1 cm [%] ↑ | r-Dist [mm] ↓ | Angle [deg] ↓ '
                       '| best: max depth mean / max [mm] | best > 5 mm deep [%] '
-                      '| below table: samples / best [%] | grasps | r-Dist Init [mm] |')
-SINGLE_VIEW_TARGET = ('| issue 13 target (single view) | ≤ 8 | ≤ 15 | ≥ 98 | ≤ 10 | | max ≤ 5 | 0 | ≤ 2 / 0 | | |')
+                      '| below table: samples / best [%] | > 1 cm deep, reported clean [%] ↓ | grasps '
+                      '| r-Dist Init [mm] |')
+SINGLE_VIEW_TARGET = ('| issue 13 target (single view) | ≤ 8 | ≤ 15 | ≥ 98 | ≤ 10 | | max ≤ 5 | 0 | ≤ 2 / 0 | 0 | | |')
 
 
 def _num(x, digits: int = 1) -> str:
@@ -369,7 +370,8 @@ def single_view_row(label: str, g: dict) -> str:
     ge, init, best = g.get('GE-opt') or {}, g.get('Init') or {}, g.get('best_max_pen_mm') or {}
     cells = [fmt(ge.get(k), 1) for k in ('pen_pct', 'pen_5mm_pct', 'fcon_pct', 'r_dist_mm', 'angle_deg')]
     cells += [f'{_num(best.get("mean"))} / {_num(best.get("max"))}', _num(best.get('deeper_than_5mm_pct')),
-              f'{_num(g.get("samples_below_table_pct"))} / {_num(g.get("best_below_table_pct"))}', str(g.get('grasps')),
+              f'{_num(g.get("samples_below_table_pct"))} / {_num(g.get("best_below_table_pct"))}',
+              _num(g.get('deep_reported_clean_pct')), str(g.get('grasps')),
               _num((init.get('r_dist_mm') or {}).get('mean'))]
     return '| ' + ' | '.join([label] + cells) + ' |'
 
@@ -395,7 +397,9 @@ def _single_view_protocol(cfg: dict, result: dict) -> str:
             + '. r-Dist Init: the candidates before refinement (n/a: not measured). Below table: hand or a '
             f'forearm capsule ({cfg.get("forearm_length_m")} m, radius '
             f'{cfg.get("forearm_radius_m")} m, behind the wrist) more than {cfg.get("below_table_m", 0.005) * 1000:g} mm '
-            'below the table plane. Shares are % of grasps, std over objects; other stds over grasps.')
+            'below the table plane. "> 1 cm deep, reported clean": grasps truly more than 1 cm deep whose own '
+            'metrics called them clean (neither failed nor penetration_uncertain; n/a: not recorded). Shares are % '
+            'of grasps, std over objects; other stds over grasps.')
 
 
 def single_view_markdown(result: dict) -> str:
@@ -417,12 +421,12 @@ def single_view_markdown(result: dict) -> str:
     notes = result.get('notes') or []
     if notes:
         L += ['', 'Notes on this run:'] + [f'- {n}' for n in notes]
-    L += ['', SINGLE_VIEW_HEADER.format(first='Input'), '|---' + '|---:' * 10 + '|']
+    L += ['', SINGLE_VIEW_HEADER.format(first='Input'), '|---' + '|---:' * 11 + '|']
     L += [single_view_row(name, g) for name, g in (s.get('conditions') or {}).items()]
     L.append(SINGLE_VIEW_TARGET)
     for title, key in (('By camera elevation', 'views'), ('By direction (camera side, hidden far side, ...)', 'sides')):
         L += ['', f'**{title}**', '', SINGLE_VIEW_HEADER.format(first='Input | ' + key[:-1]),
-              '|---|---' + '|---:' * 10 + '|']
+              '|---|---' + '|---:' * 11 + '|']
         for name, groups in (s.get(key) or {}).items():
             L += [single_view_row(f'{name} | {label}', g) for label, g in groups.items()]
     if result.get('errors'):

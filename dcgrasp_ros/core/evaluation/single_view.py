@@ -328,6 +328,26 @@ def table_clearance_m(vertices: np.ndarray, joints: np.ndarray, plane: np.ndarra
                                   float(length_m), float(radius_m)).numpy()
 
 
+DEEP_MM = 10.0
+"""A grasp is deep when its true maximum depth exceeds this (the benchmark's Pen 1 cm)."""
+
+
+def self_report(quality, true_max_pen_mm) -> dict:
+    """What the pipeline said about one grasp (its ``GraspQuality``) beside the truth: its
+    plausible depth, whether it flagged the depth uncertain, its share of contacts on
+    unobserved surface, whether it reported the grasp clean (neither ``failed`` nor
+    ``penetration_uncertain``) and, as a share, whether a truly deep grasp was reported clean
+    (``deep_reported_clean_pct``: the dishonest self-reports)."""
+    get = lambda name, default: getattr(quality, name, default)  # noqa: E731
+    clean = not bool(get('failed', False)) and not bool(get('penetration_uncertain', False))
+    deep = true_max_pen_mm is not None and float(true_max_pen_mm) > DEEP_MM
+    return {'reported_max_pen_mm': float(get('max_penetration_m', float('nan'))) * 1000.0,
+            'reported_uncertain': bool(get('penetration_uncertain', False)),
+            'reported_unobserved_share': float(get('unobserved_contact_share', 0.0)),
+            'reported_clean': clean,
+            'deep_reported_clean_pct': 100.0 if deep and clean else 0.0}
+
+
 def request_fields() -> Tuple[bool, bool]:
     """Whether GraspRequest has (viewpoint, support_plane)."""
     from dcgrasp_ros.core.pipeline.config import GraspRequest
@@ -440,6 +460,7 @@ class SingleViewRun:
                 rec = job_record(job, row, j, m, self.bench)
                 rec.update(common, best=j == best)
                 if row == 'GE-opt':
+                    rec.update(self_report(result.metrics[j], rec.get('max_pen_mm')))
                     rec.update(table_clearance_mm=float(clearance[j]) * 1000.0,
                                below_table_pct=100.0 if clearance[j] < -cfg.below_table_m else 0.0,
                                reported_clearance_mm=None if reported is None or not np.isfinite(reported[j])
@@ -512,6 +533,7 @@ def summarize_group(records: List[dict], below_table_m: float = 0.005) -> dict:
                                'max': float(depth.max()) if depth.size else None,
                                'deeper_than_5mm_pct': float((depth > 5.0).mean() * 100) if depth.size else None},
            'samples_below_table_pct': _share(r.get('below_table_pct') for r in ge),
+           'deep_reported_clean_pct': _share(r.get('deep_reported_clean_pct') for r in ge),
            'best_below_table_pct': _share(r.get('below_table_pct') for r in best),
            'below_table_m': below_table_m}
     return out

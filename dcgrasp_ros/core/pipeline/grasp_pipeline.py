@@ -66,6 +66,7 @@ from dcgrasp_ros.core.pipeline.scene import (
     Scene,
     direction_warning,
     prepare_scene,
+    scene_view,
     shift_plane,
     table_clearances,
 )
@@ -224,6 +225,7 @@ class GraspPipeline:
                                                               self.device, config)
         else:
             self.source = PlacementCandidates(self.hand, config)
+        self._robot_stages: dict[str, RobotStage] = {}
         self._warm_up()
 
     @property
@@ -305,13 +307,14 @@ class GraspPipeline:
         cand = self.source.candidates(cloud, controls, gen, progress)
         t_samp = time.perf_counter()
         rcfg = self._refinement_config(refine_iterations)
+        view = scene_view(scene, cloud.points, cloud.centre, plane)       # None: complete cloud
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
                      controls.root_distance, cloud.points, cloud.normals, config=rcfg,
                      generator=gen, points_fps_ordered=cloud.fps_ordered, progress=progress,
-                     support_plane=plane)
+                     support_plane=plane, viewpoint=view)
         t_ref = time.perf_counter()
         notify(progress, 'metrics', 0.0)
-        final, init, metrics = self._metrics(cand, res, controls, cloud)
+        final, init, metrics = self._metrics(cand, res, controls, cloud, view)
         clearance = table_clearances(final.vertices, final.joints, plane, rcfg.forearm_length_m,
                                      rcfg.forearm_radius_m)                     # (N,) metres
         best = select_best(metrics, rcfg.tau_col, None if plane is None else clearance,
@@ -338,10 +341,9 @@ class GraspPipeline:
         """The :class:`RobotStage` of ``config.robot_hand`` (built on first use, then cached
         per robot hand)."""
         name = self.config.robot_hand
-        stages = self.__dict__.setdefault('_robot_stages', {})
-        if name not in stages:
-            stages[name] = RobotStage(name, self.hand)
-        return stages[name]
+        if name not in self._robot_stages:
+            self._robot_stages[name] = RobotStage(name, self.hand)
+        return self._robot_stages[name]
 
     def _scene_fields(self, result: 'GraspResult', scene: Scene, cloud: ObjectCloud,
                       controls: Controls, plane, clearance: torch.Tensor) -> None:
@@ -377,9 +379,10 @@ class GraspPipeline:
         return rcfg.replace(iterations=iterations, min_iterations=0)
 
     def _metrics(self, cand: Candidates, res: RefinementResult, controls: Controls,
-                 cloud: ObjectCloud) -> tuple[HandOutput, HandOutput, list[GraspQuality]]:
+                 cloud: ObjectCloud, view=None) -> tuple[HandOutput, HandOutput, list[GraspQuality]]:
         """The refined and the candidate hands (one batched forward) and the per-grasp
-        metrics of both (:func:`core.metrics.quality.measure_grasps`)."""
+        metrics of both (:func:`core.metrics.quality.measure_grasps`; ``view``: the single
+        view's ``ViewRays`` or None)."""
         n = cand.translation.shape[0]
 
         def both(a, b):
@@ -393,7 +396,8 @@ class GraspPipeline:
                               both(controls.root_distance, controls.root_distance),
                               CloudDistance(cloud.points, cloud.normals),
                               both(res.max_penetration_m, res.initial_max_penetration_m),
-                              delta=self.config.refinement.delta)
+                              delta=self.config.refinement.delta, view=view,
+                              margin_m=self.config.refinement.hidden_margin_m)
         halves = [HandOutput(vertices=out.vertices[sl], normals=out.normals[sl],
                              joints=out.joints[sl], keypoints=out.keypoints[sl])
                   for sl in (slice(None, n), slice(n, None))]

@@ -20,6 +20,9 @@ the pipeline behaves exactly as without this module):
   already, and the node's default viewpoint (the frame origin) would turn the far side of a
   complete cloud inside out.
 
+:func:`scene_view` gives the refinement and the metrics what a single view tells about space
+(``geometry.visibility.ViewRays``: free space, the observed surface, unknown space behind it).
+
 :func:`table_clearances` measures every grasp (hand vertices and a forearm capsule of
 ``RefinementConfig.forearm_length_m`` / ``forearm_radius_m`` behind the wrist, see
 ``geometry.plane.hand_forearm_clearance``); :func:`direction_warning` says when a requested
@@ -40,10 +43,11 @@ from dcgrasp_ros.core.geometry.plane import (
     hand_forearm_clearance,
     plane_height,
 )
+from dcgrasp_ros.core.geometry.visibility import ViewRays
 from dcgrasp_ros.core.pipeline.preprocess import presample
 
 __all__ = ['Scene', 'prepare_scene', 'orient_towards', 'view_normals', 'table_clearances', 'direction_warning',
-           'shift_plane', 'NO_SCENE', 'SUPPORT_PLANE_MODES']
+           'shift_plane', 'scene_view', 'NO_SCENE', 'SUPPORT_PLANE_MODES']
 
 SUPPORT_PLANE_MODES = ('none', 'given', 'auto')
 """``Scene.mode``: no plane, the request's plane, a detected one ('auto' that found none is
@@ -59,6 +63,7 @@ class Scene:
     mode: str = 'none'                           # one of SUPPORT_PLANE_MODES
     dropped_points: int = 0                      # points removed as the table
     warnings: tuple[str, ...] = ()
+    single_view: bool = False                    # a view: normals estimated from the viewpoint
 
 
 NO_SCENE = Scene()
@@ -131,8 +136,20 @@ def prepare_scene(points, normals, request, threshold_m: float, seed: int,
             pts, _ = presample(pts, None, max_points)                     # (<= 2 max_points, 3)
         nrm = view_normals(pts, vp)
     scene = Scene(viewpoint=None if vp is None else np.asarray(vp, dtype=np.float64),
-                  plane=plane, mode=mode, dropped_points=dropped, warnings=warnings)
+                  plane=plane, mode=mode, dropped_points=dropped, warnings=warnings,
+                  single_view=vp is not None and normals is None)
     return pts, nrm, scene
+
+
+def scene_view(scene: Scene, points: Tensor, centre: np.ndarray, plane: np.ndarray | None):
+    """The ``geometry.visibility.ViewRays`` of a single view (the pipeline's cloud ``points
+    (P, 3)``, centred at ``centre``, and the viewpoint moved into that frame; ``plane`` the
+    support plane in it or None), or None for a complete cloud: no viewpoint, or normals given
+    by the caller (a fused or complete model: its back was observed too)."""
+    if scene.viewpoint is None or not scene.single_view:
+        return None
+    return ViewRays(points.detach().cpu().double().numpy(), scene.viewpoint - centre,
+                    support_plane=plane)
 
 
 def shift_plane(plane: np.ndarray, centre: np.ndarray) -> np.ndarray:

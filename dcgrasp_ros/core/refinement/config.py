@@ -18,7 +18,8 @@ class RefinementConfig:
 
     The paper gives delta = 5000; it does not publish the weights, which were chosen here so
     that 1 mm of profile error, 1 mm of root-distance error, ~0.03 rad of local-joint drift and
-    ~0.2 mm of excess penetration cost about the same.
+    ~0.2 mm of excess penetration cost about the same; the root weight was raised to 3 with
+    the contact attraction (issue 14).
     """
 
     iterations: int = setting(30, low=0, high=100000, unit='steps', description="""
@@ -37,7 +38,10 @@ class RefinementConfig:
         Fall-off of the distance-aware weights w_i = exp(-delta D_hat_i^2), per m^2 (paper).""")
     w_ge: float = setting(1.0, low=0.0, description="""
         Weight of L_ge (the grasp energy; 1 as in the paper's Eq. 9).""")
-    w_root: float = setting(1.0, low=0.0, description='Weight of L_root (m^2).')
+    w_root: float = setting(3.0, low=0.0, description="""
+        Weight of L_root (m^2); 3 since the contact attraction (``w_contact``) pulls the hand
+        towards the surface: the root distance then held as before (BENCHMARKS.md region
+        peers).""")
     w_reg: float = setting(1e-3, low=0.0, description='Weight of L_reg (rad^2).')
     w_col: float = setting(20.0, low=0.0, description="""
         Weight of L_col (sum of squared excess depths, m^2).""")
@@ -45,6 +49,27 @@ class RefinementConfig:
     w_table: float = setting(100.0, low=0.0, description="""
         Weight of L_table (sum of squared depths below the support plane of the loop's hand
         vertices and of the forearm capsule, m^2); active only when a support plane is given.""")
+    w_hidden: float = setting(0.0, low=0.0, description="""
+        Weight of L_hidden, the hand -> object collision of loop vertices in unknown space
+        (behind the observed surface along their view ray, ``geometry.visibility``): the
+        squared excess over ``tau_col`` of their plausible depth ``min(t, T - t)`` (t behind
+        the observed surface, T the plausible thickness). Active only with a viewpoint; it
+        replaces the observed-surface collision and profile distance of those vertices, and
+        the wrist's distance counts the plausible back; 0 turns the visibility-aware distance
+        off (the observed surface everywhere; the default, because on the single-view
+        benchmark it did not lower Pen 1 cm yet; docs/ARCHITECTURE.md).""")
+    hidden_margin_m: float = setting(0.004, low=0.0, high=0.05, unit='m', description="""
+        A loop vertex is in unknown space when it lies more than this behind the observed
+        surface along its view ray (depth noise allowance).""")
+    w_contact: float = setting(5.0, low=0.0, description="""
+        Weight of L_contact, the contact attraction: the weighted mean squared gap
+        ``max(D_opt - D_hat, 0)^2`` of the profile vertices the target puts in contact
+        (``D_hat < contact_target_m``), so that removing penetration does not pull the
+        contacts away from the surface (issue 14: the refined grasps held worse than the
+        candidates in the peers' simulation; BENCHMARKS.md region peers).""")
+    contact_target_m: float = setting(0.01, low=0.0, high=0.05, unit='m', description="""
+        Profile vertices with a target distance below this are the intended contacts of
+        L_contact.""")
     forearm_length_m: float = setting(0.25, low=0.0, high=1.0, unit='m', description="""
         Forearm kept above the support plane: a capsule from the wrist back along the hand's
         long axis (wrist -> middle knuckle) of this length.""")

@@ -42,6 +42,27 @@ penetration measures built on the same robust signed distance.
   behind it along the forearm axis (wrist -> middle knuckle: the global rotation of the rest
   axis), ``max(R - (n . p + d), 0)^2``; weight ``w_table``.
 
+* ``L_hidden`` (only with a viewpoint, issue 13; ``geometry.visibility.ViewRays``): a single
+  view tells that the space between the sensor and the observed surface is empty and nothing
+  about what lies behind it. A loop vertex more than ``hidden_margin_m`` behind the observed
+  surface along its view ray (``t``) is in unknown space: the observed-surface distance there
+  is meaningless (the nearest observed point is on the front, its normal faces the sensor: a
+  finger on the hidden back looked ``t`` deep inside, and the collision pushed the whole hand
+  towards the camera, issue 13's "refinement moves the hand 2-3 cm away"). For those vertices
+  the distance is ``sd_vis = -min(t, T - t)`` with ``T`` the plausible thickness along the ray
+  (the object mirrored about its centre plane, at least 1 cm): inside between the front and
+  the plausible back, outside beyond it. It replaces their collision distance (``L_hidden =
+  sum max(-sd_vis - tau, 0)^2``, weight ``w_hidden``) and their profile distance ``D_opt``,
+  and the wrist's distance is the smallest of the observed one, the one to the plausible back
+  surface (``ViewRays.back_points``) and, in unknown space, ``|sd_vis|`` (its nearest observed
+  point is on the front: the root term pulled hidden-side hands through the object);
+  everywhere else the observed-surface distance is kept.
+* ``L_contact`` (weight ``w_contact``, issue 14): the contact attraction, the weighted mean of
+  ``max(D_opt - D_hat, 0)^2`` over the profile vertices the target puts in contact
+  (``D_hat < contact_target_m``, weights ``w_i``): a gap there costs more than an equal
+  penetration within ``tau_col``, so that removing penetration does not pull the contacts
+  away from the surface (what made the refined grasps hold worse than the candidates).
+
 Only the k profile vertices and a fixed farthest-point subset of ``num_collision_vertices``
 further hand vertices (:func:`collision_vertex_ids`) are skinned (``hand.skin.SubsetSkin``).
 Correspondences are refreshed on request (every ``nn_refresh`` steps in the loop); in between,
@@ -65,9 +86,12 @@ from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 __all__ = ['LOSS_NAMES', 'GraspEnergy', 'collision_vertex_ids', 'robust_signed_distance',
            'penetration_depth', 'max_penetration']
 
-LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'table', 'total')
+LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'table', 'hidden', 'contact', 'total')
 """Keys of the energy's terms (each a ``(B,)`` tensor, unweighted terms + weighted total)."""
 
+_NO_HIT_M = 1e3
+"""Front depth given to rays that miss the observed object (no vertex on them is ever behind
+it)."""
 _COLLISION_IDS_CACHE: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 
 
@@ -129,13 +153,23 @@ def penetration_depth(vertices: Tensor, points: Tensor, normals: Tensor,
 
 
 def max_penetration(verts: Tensor, points: Tensor, normals: Tensor, nn: NearestNeighbours,
-                    k: int) -> Tensor:
+                    k: int, view=None, margin_m: float = 0.004) -> Tensor:
     """:func:`penetration_depth` restricted to the vertices inside the object's bounding box
-    (the others cannot be inside): (B, S, 3) -> (B,)."""
-    lo = points.min(0).values
-    hi = points.max(0).values
-    inside = ((verts >= lo) & (verts <= hi)).all(-1)                     # (B, S)
+    (the others cannot be inside): (B, S, 3) -> (B,). With ``view`` (a
+    ``geometry.visibility.ViewRays`` in the same frame), vertices more than ``margin_m``
+    behind the observed surface count with their plausible depth ``min(t, T - t)`` instead
+    (``ViewRays.hidden_depth``; they may lie outside the observed bounding box)."""
     out = torch.zeros(verts.shape[0], dtype=verts.dtype, device=verts.device)
+    inside = _in_box(verts, points)                                      # (B, S)
+    unknown = None
+    if view is not None:
+        flat = verts.detach().reshape(-1, 3).cpu().double().numpy()
+        unknown = torch.as_tensor(view.unknown(flat, margin_m).reshape(verts.shape[:2]),
+                                  device=verts.device)
+        depth = torch.as_tensor(view.hidden_depth(flat, margin_m).reshape(verts.shape[:2]),
+                                dtype=verts.dtype, device=verts.device)
+        out = torch.where(unknown, depth, torch.zeros_like(depth)).amax(1)
+        inside &= ~unknown
     if not bool(inside.any()):
         return out
     b, s = torch.nonzero(inside, as_tuple=True)
@@ -143,6 +177,13 @@ def max_penetration(verts: Tensor, points: Tensor, normals: Tensor, nn: NearestN
     sd = robust_signed_distance(q, points, normals, k, nn)[0]            # (n,)
     depth = (-sd).clamp_min(0.0)
     return out.scatter_reduce(0, b, depth, reduce='amax', include_self=True)
+
+
+def _in_box(verts: Tensor, points: Tensor) -> Tensor:
+    """(B, S) bool: vertices inside the bounding box of ``points``."""
+    lo = points.min(0).values
+    hi = points.max(0).values
+    return ((verts >= lo) & (verts <= hi)).all(-1)
 
 
 class GraspEnergy:
@@ -156,11 +197,13 @@ class GraspEnergy:
     hand: a ``HandModel``; shape (B, 10); target_profile (B, k) m; target_root (B,) m;
     pose_hat (B, 16, 3) the candidates (for L_reg); points / normals (P', 3) the loop's object
     cloud; config a ``RefinementConfig``; query_ids (k + M,) loop vertices, profile ids first;
-    plane (4,) tensor or None: the support plane in the cloud's frame (``L_table``).
+    plane (4,) tensor or None: the support plane in the cloud's frame (``L_table``);
+    view: a ``geometry.visibility.ViewRays`` of the observed cloud in the same frame, or None
+    (``L_hidden``).
     """
 
     def __init__(self, hand, shape, target_profile, target_root, pose_hat, points, normals,
-                 config, query_ids, plane: Tensor | None = None):
+                 config, query_ids, plane: Tensor | None = None, view=None):
         self.hand = hand
         self.target = target_profile                              # (B, k) metres
         self.target_root = target_root                            # (B,) metres
@@ -176,6 +219,10 @@ class GraspEnergy:
         self.K = max(1, min(config.sign_neighbours, points.shape[0]))
         w = torch.exp(-config.delta * target_profile ** 2)        # (B, k)
         self.w = w / (w.sum(1, keepdim=True) + 1e-9)              # normalised weights
+        wc = w * (target_profile < config.contact_target_m).to(w.dtype)
+        self.w_contact = wc / (wc.sum(1, keepdim=True) + 1e-9)    # (B, k) intended contacts
+        self.view = view
+        self._ray = self._root_ray = None                         # (front, thickness) (B, Q)
         self._idx_h = self._flat_o = self._b_o = self._pts_o = self._idx_r = None
         self._obj_active = False
         self.plane = plane                                        # (4,) or None
@@ -194,6 +241,8 @@ class GraspEnergy:
         e.target_root = self.target_root[rows].repeat(n)
         e.pose_hat_local = self.pose_hat_local[rows].repeat(n, 1, 1)
         e.w = self.w[rows].repeat(n, 1)
+        e.w_contact = self.w_contact[rows].repeat(n, 1)
+        e._ray = e._root_ray = None
         e.shape = self.shape[rows].repeat(n, 1)
         e.skin = self.skin.repeated(n, rows)
         e._idx_h = e._idx_r = None
@@ -219,6 +268,18 @@ class GraspEnergy:
             self._obj_active = bool(near.any())
             if self._obj_active:
                 self._refresh_object_side(verts, vnorm, idx_h, near)
+            if self.view is not None:
+                self._ray = self._rays(verts)
+
+    def _rays(self, verts: Tensor) -> tuple[Tensor, Tensor]:
+        """(front, thickness) (B, Q) each: the observed surface's depth and the plausible
+        thickness along the view ray of the points ``verts (B, Q, 3)`` (a ray that misses the
+        object: front ``_NO_HIT_M``, thickness 0)."""
+        hit, front, thick = self.view.lookup(verts.detach().reshape(-1, 3).cpu().double().numpy())
+        as_t = lambda a: torch.as_tensor(a.reshape(verts.shape[:2]), dtype=verts.dtype,  # noqa: E731
+                                         device=verts.device)
+        self._vp = torch.as_tensor(self.view.viewpoint, dtype=verts.dtype, device=verts.device)
+        return as_t(np.where(hit, front, _NO_HIT_M)), as_t(np.where(hit, thick, 0.0))
 
     def _refresh_object_side(self, verts: Tensor, vnorm: Tensor, idx_h: Tensor,
                              near: Tensor) -> None:
@@ -249,18 +310,24 @@ class GraspEnergy:
         verts, vnorm, root = self.skin(translation, pose)         # (B, Q, 3) x2, (B, 3)
         if refresh or self._idx_h is None:
             self.refresh(verts, vnorm)
-        l_ge, l_col = self._contact_terms(verts, vnorm)
+        l_ge, l_col, l_hidden, l_contact = self._contact_terms(verts, vnorm)
         # root distance: wrist to its nearest object point (looked up at every refresh)
         if refresh or self._idx_r is None:
             self._idx_r = self.nn.root(root)                       # (B,)
+            if self.view is not None:
+                self._root_ray = self._rays(root[:, None])         # (B, 1) each
+                self._idx_rb = self.view.nearest_back(root.detach().cpu().double().numpy())
         diff = root - self.points[self._idx_r]                     # (B, 3)
         r_opt = torch.sqrt((diff * diff).sum(-1) + 1e-12)          # (B,) metres, safe at 0
+        if self.view is not None:                                  # the wrist near the back
+            r_opt = self._hidden_root(root, r_opt)
         l_root = (r_opt - self.target_root) ** 2
         dp = pose[:, 1:] - self.pose_hat_local
         l_reg = (dp * dp).sum((1, 2))                              # (B,) rad^2
         l_limit = self.hand.joint_limit_violation(pose)           # (B,) rad^2
         total = (cfg.w_ge * l_ge + cfg.w_root * l_root + cfg.w_reg * l_reg
-                 + cfg.w_col * l_col + cfg.w_limit * l_limit)
+                 + cfg.w_col * l_col + cfg.w_limit * l_limit + cfg.w_hidden * l_hidden
+                 + cfg.w_contact * l_contact)
         if self.plane is not None:
             l_table = self._table_term(verts, root, pose)
             total = total + cfg.w_table * l_table
@@ -269,7 +336,7 @@ class GraspEnergy:
         if not terms:
             return total                                           # (B,) the loop's objective
         out = {'ge': l_ge, 'root': l_root, 'reg': l_reg, 'col': l_col, 'limit': l_limit,
-               'table': l_table, 'total': total}
+               'table': l_table, 'hidden': l_hidden, 'contact': l_contact, 'total': total}
         return {n: torch.nan_to_num(v, nan=1e6, posinf=1e6, neginf=1e6) for n, v in out.items()}
 
     def _table_term(self, verts: Tensor, root: Tensor, pose: Tensor) -> Tensor:
@@ -284,15 +351,45 @@ class GraspEnergy:
         arm = (r - (ends @ n + d)).clamp_min(0.0) ** 2                # (B, 2)
         return hand.sum(1) + arm.sum(1)
 
-    def _contact_terms(self, verts: Tensor, vnorm: Tensor) -> tuple[Tensor, Tensor]:
-        """L_ge and L_col (B,) each from the posed loop vertices against the correspondences."""
+    def _hidden_root(self, root: Tensor, r_opt: Tensor) -> Tensor:
+        """The wrist's distance (B,) to the plausible object: the nearest of the observed and
+        the plausible back points, or ``|sd_vis|`` for a wrist in unknown space."""
+        unknown, sd_vis = self._hidden(root[:, None], self._root_ray)
+        r_opt = torch.where(unknown[:, 0], torch.minimum(r_opt, sd_vis[:, 0].abs()), r_opt)
+        if int(self._idx_rb.min()) < 0:
+            return r_opt
+        back = torch.as_tensor(self.view.back_points[self._idx_rb], dtype=root.dtype,
+                               device=root.device)                 # (B, 3)
+        d = root - back
+        return torch.minimum(r_opt, torch.sqrt((d * d).sum(-1) + 1e-12))
+
+    def _hidden(self, verts: Tensor, ray: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+        """(unknown (B, Q) bool, sd_vis (B, Q) m) of points ``verts (B, Q, 3)`` with their
+        refreshed ``ray``: in unknown space and their plausible signed distance ``-min(t, T -
+        t)`` (see the module docstring; 0 elsewhere)."""
+        front, thick = ray
+        t = (verts - self._vp).norm(dim=-1) - front                    # (B, Q) behind the front
+        unknown = t > self.cfg.hidden_margin_m                         # inf front: never
+        sd_vis = -torch.minimum(t, thick - t)
+        return unknown, torch.where(unknown, sd_vis, torch.zeros_like(sd_vis))
+
+    def _contact_terms(self, verts: Tensor, vnorm: Tensor) -> tuple[Tensor, ...]:
+        """L_ge, L_col, L_hidden, L_contact (B,) each from the posed loop vertices against the
+        correspondences (and, with a view, the rays)."""
         tau, k = self.cfg.tau_col, self.k
         # hand -> object point-to-plane distances: profile (nearest), collision (robust)
         q = torch.cat([verts[:, :k], verts], 1)                    # (B, k+Q, 3)
         sd = plane_distance(q, self.points[self._idx_h], self.normals[self._idx_h])  # (B, k+Q) m
-        d_opt = sd[:, :k]                                          # (B, k) D_opt
+        d_opt, sd_col = sd[:, :k], sd[:, k:]                       # (B, k) D_opt, (B, Q)
+        l_hidden = torch.zeros_like(d_opt[:, 0])
+        if self._ray is not None:
+            unknown, sd_vis = self._hidden(verts, self._ray)       # (B, Q) each
+            d_opt = torch.where(unknown[:, :k], sd_vis[:, :k], d_opt)
+            sd_col = torch.where(unknown, torch.zeros_like(sd_col), sd_col)
+            l_hidden = ((-sd_vis - tau).clamp_min(0.0) ** 2).sum(1)
         l_ge = (self.w * (d_opt - self.target) ** 2).sum(1)        # (B,)
-        l_col = ((-sd[:, k:] - tau).clamp_min(0.0) ** 2).sum(1)
+        l_contact = (self.w_contact * (d_opt - self.target).clamp_min(0.0) ** 2).sum(1)
+        l_col = ((-sd_col - tau).clamp_min(0.0) ** 2).sum(1)
         # object -> hand: object points near the hand against their chosen hand vertex
         if self._obj_active:
             h_nn = verts.reshape(-1, 3)[self._flat_o]                 # (n, 3)
@@ -300,4 +397,4 @@ class GraspEnergy:
             so = plane_distance(self._pts_o, h_nn, hn_nn)              # (n,) metres
             pen = (-so - tau).clamp_min(0.0) ** 2
             l_col = l_col.index_add(0, self._b_o, pen)
-        return l_ge, l_col
+        return l_ge, l_col, l_hidden, l_contact

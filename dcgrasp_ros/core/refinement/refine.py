@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -31,6 +32,7 @@ from dcgrasp_ros.core.common.checks import as_tensor, batch_tensor, check_finite
 from dcgrasp_ros.core.common.constants import NUM_BETAS, NUM_JOINTS
 from dcgrasp_ros.core.common.progress import ProgressFn, notify
 from dcgrasp_ros.core.geometry import farthest_point_indices
+from dcgrasp_ros.core.geometry.visibility import ViewRays
 from dcgrasp_ros.core.refinement.config import RefinementConfig
 from dcgrasp_ros.core.refinement.depenetrate import push_out
 from dcgrasp_ros.core.refinement.energy import (
@@ -51,7 +53,7 @@ from dcgrasp_ros.core.refinement.optim import (
     unpack,
 )
 
-__all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'collision_vertex_ids',
+__all__ = ['RefinementConfig', 'RefinementResult', 'refine', 'view_rays', 'collision_vertex_ids',
            'penetration_depth', 'robust_signed_distance', 'LOSS_NAMES']
 
 
@@ -94,7 +96,7 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
            generator: torch.Generator | None = None, *,
            points_fps_ordered: bool = False,
            progress: ProgressFn | None = None,
-           support_plane=None) -> RefinementResult:
+           support_plane=None, viewpoint=None) -> RefinementResult:
     """Refine candidates against a target Distance Profile and root distance (Sec. 3.3).
 
     hand: a ``HandModel``; translation (B, 3) m; pose (B, 16, 3) axis-angle rad; shape (B, 10);
@@ -110,6 +112,10 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     ``Cancelled`` it raises stops the refinement).
     support_plane: ``[a, b, c, d]`` (unit normal away from the table) in the cloud's frame, or
     None: adds ``L_table`` (hand and forearm above the plane, :mod:`.energy`).
+    viewpoint: the sensor position (3,) in the cloud's frame (or a prepared
+    ``geometry.visibility.ViewRays`` of ``points``), or None (a complete cloud): adds
+    ``L_hidden`` (unknown space behind the observed surface, :mod:`.energy`), and the result's
+    ``max_penetration_m`` of vertices in unknown space is their plausible depth.
     """
     config = RefinementConfig() if config is None else config
     if not isinstance(config, RefinementConfig):
@@ -127,17 +133,27 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
                            points, normals)
         plane = None if support_plane is None else torch.as_tensor(
             support_plane, dtype=hand.dtype, device=hand.faces.device).reshape(4)
-        return _refine(hand, problem, config, generator, points_fps_ordered, progress, plane)
+        view = view_rays(problem.points, viewpoint, support_plane) if config.w_hidden > 0 else None
+        return _refine(hand, problem, config, generator, points_fps_ordered, progress, plane, view)
     finally:
         if limit:
             torch.set_num_threads(threads)
 
 
+def view_rays(points: Tensor, viewpoint, support_plane=None) -> ViewRays | None:
+    """The ``ViewRays`` of the observed ``points (P, 3)`` seen from ``viewpoint`` (3,) (the
+    support plane's normal as the vertical), a prepared ``ViewRays`` as it is, or None."""
+    if viewpoint is None or isinstance(viewpoint, ViewRays):
+        return viewpoint
+    plane = None if support_plane is None else np.asarray(support_plane, dtype=np.float64)
+    return ViewRays(points.detach().cpu().double().numpy(), viewpoint, support_plane=plane)
+
+
 def _refine(hand, prob: _Problem, cfg: RefinementConfig, generator,
             points_fps_ordered: bool, progress: ProgressFn | None,
-            plane: Tensor | None = None) -> RefinementResult:
+            plane: Tensor | None = None, view: ViewRays | None = None) -> RefinementResult:
     """Start, loop, final measurement (see the module docstring)."""
-    energy = _energy(hand, prob, cfg, generator, points_fps_ordered, plane)
+    energy = _energy(hand, prob, cfg, generator, points_fps_ordered, plane, view)
     with torch.no_grad():
         initial = energy(prob.translation, prob.pose, refresh=True)
         initial = {n: initial[n].detach().clone() for n in LOSS_NAMES}
@@ -160,7 +176,7 @@ def _refine(hand, prob: _Problem, cfg: RefinementConfig, generator,
                 break
             x = project(optimiser.step(x, grad, loss, it, stop.active))
             x = stop.restore_non_finite(x, loss)
-    return _result(hand, energy, prob, cfg, stop, initial, it)
+    return _result(hand, energy, prob, cfg, stop, initial, it, view)
 
 
 def _problem(hand, translation, pose, shape, target_profile, target_root_distance, points,
@@ -192,14 +208,15 @@ def _problem(hand, translation, pose, shape, target_profile, target_root_distanc
 
 
 def _energy(hand, prob: _Problem, cfg: RefinementConfig, generator,
-            points_fps_ordered: bool, plane: Tensor | None = None) -> GraspEnergy:
+            points_fps_ordered: bool, plane: Tensor | None = None,
+            view: ViewRays | None = None) -> GraspEnergy:
     """The loop's energy: the object subsample, the profile + collision vertices."""
     pts, nrm = _subsample(prob.points, prob.normals, cfg.max_object_points, points_fps_ordered,
                           generator)
     coll = collision_vertex_ids(hand, cfg.num_collision_vertices)
     query_ids = torch.cat([hand.profile_vertex_ids.to(prob.points.device), coll])  # (k + M,)
     return GraspEnergy(hand, prob.shape, prob.target_profile, prob.target_root, prob.pose, pts,
-                       nrm, cfg, query_ids, plane)
+                       nrm, cfg, query_ids, plane, view)
 
 
 def _subsample(points: Tensor, normals: Tensor, num: int, ordered: bool,
@@ -226,7 +243,8 @@ def _objective(energy: GraspEnergy, x: Tensor, refresh: bool,
 
 
 def _result(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
-            stop: EarlyStopping, initial: dict, iterations: int) -> RefinementResult:
+            stop: EarlyStopping, initial: dict, iterations: int,
+            view: ViewRays | None = None) -> RefinementResult:
     """The final measurement with fresh correspondences (never worse than the caller's
     candidate) and the penetration of the full hand into the full cloud."""
     best_t, best_p = unpack(stop.best_x)
@@ -242,7 +260,7 @@ def _result(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
         verts = hand(torch.cat([best_t, prob.translation]), torch.cat([best_p, prob.pose]),
                      torch.cat([prob.shape, prob.shape])).vertices    # (2B, S, 3) full mesh
         pen = max_penetration(verts, prob.points, prob.normals, NearestNeighbours(prob.points),
-                              cfg.sign_neighbours)
+                              cfg.sign_neighbours, view, cfg.hidden_margin_m)
         max_pen, initial_pen = pen[:B], pen[B:]
         failed = (max_pen > cfg.tau_col + cfg.fail_margin_m) | ~torch.isfinite(losses['total'])
     return RefinementResult(

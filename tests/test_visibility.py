@@ -1,0 +1,88 @@
+"""What a single view tells about space (``geometry.visibility``): free space, the observed
+surface, unknown space, and the plausible thickness behind the observed surface."""
+import numpy as np
+import pytest
+
+from dcgrasp_ros.core.geometry.visibility import ViewRays, centre_depth
+from shapes import fibonacci_sphere
+
+VIEW = np.array([0.5, 0.0, 0.0])        # the sensor on +x, 0.5 m from the sphere's centre
+R = 0.04
+
+
+def front_half(n=4000):
+    """The sphere's points the sensor sees (their normal faces it) and their normals."""
+    pts, nrm = fibonacci_sphere(n, R)
+    seen = ((VIEW - pts) * nrm).sum(1) > 0.05 * np.linalg.norm(VIEW - pts, axis=1)
+    return pts[seen], nrm[seen]
+
+
+@pytest.fixture(scope='module')
+def rays():
+    return ViewRays(front_half()[0], VIEW)
+
+
+def test_free_observed_and_unknown_space(rays):
+    q = np.array([[0.2, 0.0, 0.0],          # between the sensor and the surface: free
+                  [R - 0.001, 0.0, 0.0],    # on the observed surface
+                  [0.0, 0.0, 0.0],          # the centre: behind the surface, unknown
+                  [0.0, 0.0, 0.1]])         # beside the silhouette: free
+    hit, t = rays.depth_behind(q)
+    assert hit.tolist() == [True, True, True, False]
+    assert t[0] < -0.1 and abs(t[1]) < 0.003 and abs(t[2] - R) < 0.003
+    assert rays.free(q).tolist() == [True, False, False, True]
+    assert rays.unknown(q).tolist() == [False, False, True, False]
+
+
+def test_plausible_thickness_and_hidden_depth(rays):
+    """The sphere mirrored about its centre plane: about 2 R thick on the axis, the centre
+    R deep, nothing inside beyond the plausible back."""
+    hit, front, thick = rays.lookup(np.array([[0.0, 0.0, 0.0]]))
+    assert hit[0] and abs(thick[0] - 2 * R) < 0.006, thick
+    depth = rays.hidden_depth(np.array([[0.0, 0.0, 0.0], [-R + 0.002, 0.0, 0.0],
+                                        [-R - 0.02, 0.0, 0.0], [0.1, 0.0, 0.0]]))
+    assert abs(depth[0] - R) < 0.006 and depth[1] < 0.008, depth
+    assert depth[2] == 0.0 and depth[3] == 0.0
+
+
+def test_centre_depth_of_a_cylinder_and_a_flat_face():
+    """Circles fitted to horizontal slices find a cylinder's axis from its visible front half;
+    a flat face seen face-on gives its own depth (a thin slab)."""
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-0.45 * np.pi, 0.45 * np.pi, 3000)        # the front half, towards +x
+    z = rng.uniform(-0.05, 0.05, 3000)
+    cyl = np.stack([0.03 * np.cos(a), 0.03 * np.sin(a), z], 1)
+    rays = ViewRays(cyl, VIEW, support_plane=[0.0, 0.0, 1.0, 0.06])
+    assert abs(rays.mirror_offset - 0.0) < 0.004, rays.mirror_offset   # <p, -x> of the axis
+    face = np.stack([np.full(3000, 0.02), rng.uniform(-0.05, 0.05, 3000), z], 1)
+    flat = ViewRays(face, VIEW, support_plane=[0.0, 0.0, 1.0, 0.06])
+    assert abs(centre_depth(flat, face, flat.mirror_normal) - (-0.02)) < 0.002
+
+
+def test_table_ends_the_rays():
+    """With a support plane, no ray is plausibly inside the object below the table; without
+    it, rays near the bottom go on to the mirrored back."""
+    pts, _ = front_half()
+    table = np.array([0.0, 0.0, 1.0, 0.01])                    # z = -0.01, normal up
+    above = pts[pts[:, 2] > -0.01]
+    eye = VIEW + np.array([0.0, 0.0, 0.3])
+    q = above[above[:, 2] < 0.0] * 0.99                       # just behind the lower front
+    for plane, below in ((table, False), (None, True)):
+        rays = ViewRays(above, eye, support_plane=plane, min_thickness_m=1e-4)
+        hit, front, thick = rays.lookup(q)
+        u = (q - eye) / np.linalg.norm(q - eye, axis=1, keepdims=True)
+        end = eye + (front + thick)[:, None] * u
+        assert hit.all()
+        assert bool((end[:, 2] < -0.0101).any()) == below, end[:, 2].min()
+
+
+def test_input_validation():
+    pts, _ = front_half()
+    with pytest.raises(ValueError, match='viewpoint'):
+        ViewRays(pts, [0.0, 0.0])
+    with pytest.raises(ValueError, match='at least 8'):
+        ViewRays(pts[:3], VIEW)
+    with pytest.raises(ValueError, match='coincides'):
+        ViewRays(pts, pts[0])
+    with pytest.raises(ValueError, match='thickness'):
+        ViewRays(pts, VIEW, min_thickness_m=0.2, max_thickness_m=0.1)
