@@ -38,6 +38,8 @@ METRIC_FIELDS = {
     'init_max_penetration_m': 'init_max_penetration', 'init_profile_error_m': 'init_profile_error',
     'init_root_distance_error_m': 'init_root_distance_error',
     'init_angle_error_deg': 'init_angle_error_deg',
+    'unobserved_contact_share': 'unobserved_contact_share', 'penetration_bound_m': 'penetration_bound',
+    'penetration_uncertain': 'penetration_uncertain',
 }
 """Per-grasp metric (core ``GraspQuality`` / JSON ``metrics`` key) -> its Grasp field; any
 other metric goes to ``metric_names`` / ``metric_values``."""

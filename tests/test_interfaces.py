@@ -60,6 +60,9 @@ GRASP_FIELDS = {
     'failed': 'boolean',
     'converged': 'boolean',
     'table_clearance': 'double',
+    'unobserved_contact_share': 'double',
+    'penetration_bound': 'double',
+    'penetration_uncertain': 'boolean',
     'init_max_penetration': 'double',
     'init_profile_error': 'double',
     'init_root_distance_error': 'double',
@@ -123,6 +126,8 @@ METRIC_FIELDS = {
     'init_max_penetration_m': 'init_max_penetration', 'init_profile_error_m': 'init_profile_error',
     'init_root_distance_error_m': 'init_root_distance_error',
     'init_angle_error_deg': 'init_angle_error_deg',
+    'unobserved_contact_share': 'unobserved_contact_share', 'penetration_bound_m': 'penetration_bound',
+    'penetration_uncertain': 'penetration_uncertain',
 }
 JOINT_POSITION_NAMES = [f'{j}_{a}' for j in JOINT_NAMES for a in 'xyz']  # 48
 

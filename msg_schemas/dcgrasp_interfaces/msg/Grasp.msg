@@ -57,6 +57,13 @@ bool converged
 # Lowest signed distance of the hand and forearm to the support plane, metres; NaN when the
 # goal gave no support plane (real-scenes issue).
 float64 table_clearance
+# Single views (estimated normals seen from the viewpoint): the share of the hand's contact
+# vertices in unknown space behind the observed surface, 0 .. 1 (0 for a complete cloud); a
+# conservative bound of the true depth, metres; and whether that bound exceeds 1 cm while
+# max_penetration does not (such a grasp is not reported clean).
+float64 unobserved_contact_share
+float64 penetration_bound
+bool penetration_uncertain
 
 # ---- the same metrics for the diffusion candidate before refinement
 float64 init_max_penetration
