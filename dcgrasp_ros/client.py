@@ -290,7 +290,7 @@ def result_to_npz_dict(result: dict, hand) -> dict[str, np.ndarray]:
         hand_length_m=stack('hand_length_m') if all('hand_length_m' in g for g in grasps) else None,
         hand_side=side,
     )
-    return {**to_npz_dict(gr), **handedness.npz_fields(gr), **robot_npz_dict(result)}
+    return {**to_npz_dict(gr), **robot_npz_dict(result)}
 
 
 def write_outputs(out_dir: Path, result: dict, obj, hand, render: bool = True) -> list[Path]:

@@ -68,11 +68,10 @@ def support_plane_arg(values):
 
 
 def npz_dict(result) -> dict:
-    """The ``.npz`` arrays of a result: ``core.pipeline.to_npz_dict`` with the hand side's
-    conventions and ``hand_side`` (``core.pipeline.handedness.npz_fields``)."""
+    """The ``.npz`` arrays of a result (``core.pipeline.to_npz_dict``: it includes ``hand_side``
+    and that side's conventions)."""
     from dcgrasp_ros.core.pipeline.grasp_pipeline import to_npz_dict
-    from dcgrasp_ros.core.pipeline.handedness import npz_fields
-    return {**to_npz_dict(result), **npz_fields(result)}
+    return to_npz_dict(result)
 
 
 def robot_summary(robot, best: int) -> str:

@@ -59,6 +59,7 @@ from dcgrasp_ros.core.pipeline.config import (
     GraspRequest,
     PipelineConfig,
 )
+from dcgrasp_ros.core.pipeline import handedness
 from dcgrasp_ros.core.pipeline.pregrasp import PreGrasp, pre_grasps
 from dcgrasp_ros.core.pipeline.selection import select_best
 from dcgrasp_ros.core.pipeline.scene import (
@@ -105,7 +106,7 @@ NPZ_KEYS = ('hand_vertices', 'init_hand_vertices', 'hand_faces', 'root', 'direct
             'joint_position_names', 'joint_positions', 'distance_profile', 'profile_vertex_ids',
             'requested_direction', 'requested_root_distance', 'keypoints', 'init_translation',
             'init_pose', 'best_index', 'generator', 'seed', *PRE_GRASP_NPZ_KEYS,
-            *HAND_CONVENTION_NPZ_KEYS, *SCENE_NPZ_KEYS)
+            *HAND_CONVENTION_NPZ_KEYS, *SCENE_NPZ_KEYS, 'hand_side')
 """Keys written by :func:`to_npz_dict` (plus ``metric_<name> (N,)`` and ``timing_<stage>``)."""
 ROBOT_NPZ_KEYS = ('robot_hand', 'robot_joint_names', 'robot_joint_positions', 'robot_base_pose',
                   'robot_hand_vertices', 'robot_hand_faces', 'robot_fingertip_names',
@@ -520,10 +521,10 @@ def to_npz_dict(result: GraspResult) -> dict:
         'seed': np.asarray(result.seed, np.int64),
         'keypoint_names': np.asarray(KEYPOINT_NAMES, dtype=np.str_),
         'keypoint_names_mediapipe': np.asarray(conventions.MEDIAPIPE_KEYPOINT_NAMES, dtype=np.str_),
-        **conventions.convention_arrays(result.keypoints, result.pose, result.root),
     }
     if result.hand_length_m is not None:
         out['hand_length_m'] = np.asarray(result.hand_length_m, np.float32)
+    out.update(handedness.npz_fields(result))    # hand_side + that side's conventions
     out.update(scene_arrays(result))
     rows = [m.as_dict() for m in result.metrics]
     for key in rows[0] if rows else ():
