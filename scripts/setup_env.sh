@@ -1,6 +1,6 @@
 # Sourced by demo.sh and test.sh: create .venv if missing, install what is missing, export
-# the ROS environment. Idempotent: a stamp of requirements.txt + setup.py skips pip when
-# nothing changed.
+# the ROS environment. Idempotent: a stamp of requirements.txt, setup.py and the package's
+# files skips pip when nothing changed.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
@@ -10,7 +10,11 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 STAMP="$VENV/.dcgrasp_stamp"
-WANT="$(cat "$ROOT/requirements.txt" "$ROOT/setup.py" | sha256sum | cut -d' ' -f1)"
+# The stamp covers the package's files too: the install is a copy, and a stale copy would run
+# old code after an update (git pull) of the checkout.
+WANT="$(cd "$ROOT" && { cat requirements.txt setup.py; find dcgrasp_ros config msg_schemas resource \
+  package.xml setup.cfg -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z \
+  | xargs -0 sha256sum; } | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ] || ! "$VENV/bin/python" -c 'import dcgrasp_ros' 2>/dev/null; then
   echo "[setup] installing requirements into $VENV (first run takes a few minutes)"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$ROOT/requirements.txt"
