@@ -209,14 +209,19 @@ def test_mirror_helpers_check_their_inputs():
     assert torch.equal(H.mirror_points(torch.ones(2, 3))[:, 0], -torch.ones(2))
 
 
-@pytest.mark.parametrize('robot_hand', ['allegro_right', 'fourier_right', '/tmp/my_hand.urdf'])
-def test_left_requests_with_a_robot_hand_are_refused_by_name(robot_hand):
+@pytest.mark.parametrize('robot_hand', ['allegro_right', 'fourier_right'])
+def test_left_requests_with_a_right_robot_hand_are_refused_by_name(robot_hand):
     def never(*args, **kwargs):
         raise AssertionError('the pipeline must not run')
     pipeline = SimpleNamespace(config=SimpleNamespace(robot_hand=robot_hand), generate=never)
     pts, nrm = _object()
-    with pytest.raises(ValueError, match=r"hand_side='left'.*robot_hand=") as err:
+    with pytest.raises(ValueError, match=r"hand_side='left'.*robot_hand=.*a right robot hand") as err:
         H.generate_left(pipeline, pts, nrm, GraspRequest(hand_side='left', seed=0))
     assert robot_hand in str(err.value)
     H.check_robot_hand(robot_hand, 'right')       # right hands are served
     H.check_robot_hand('none', 'left')
+    H.check_robot_hand('allegro_left', 'left')    # and left ones by a left hand
+    with pytest.raises(ValueError, match=r"hand_side='right'.*'allegro_left', a left robot hand"):
+        H.check_robot_hand('allegro_left', 'right')
+    with pytest.raises(ValueError, match='robot_hand='):
+        H.check_robot_hand('/tmp/definitely/missing.urdf', 'left')

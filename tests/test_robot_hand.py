@@ -165,7 +165,8 @@ def test_shipped_hands_match_the_trimesh_scene_graph(name):
 @pytest.mark.parametrize('name', sorted(ROBOT_HANDS))
 def test_spec_wrist_axes_follow_the_robot_convention(name):
     """Measured on the hand: at rest the fingertips lie along +z of the wrist frame, the thumb
-    tip on +y of the pinky/ring side, and closing the fingers moves the tips to +x (palm side)."""
+    tip on +y of the pinky/ring side (a left hand: on -y, its y points to the little finger),
+    and closing the fingers moves the tips to +x (palm side)."""
     rt = Retargeter(name, dtype=torch.float64)
     lim = rt.fk.limits
     closed = torch.where(lim[:, 1].abs() > lim[:, 0].abs(), lim[:, 1], lim[:, 0])[None] * 0.7
@@ -174,7 +175,8 @@ def test_spec_wrist_axes_follow_the_robot_convention(name):
             if h.endswith('_tip') and h != 'thumb_tip']
     thumb = [h for h, _, _ in rt.spec.pairs].index('thumb_tip')
     assert (rest[tips, 2] > 0.12).all()
-    assert rest[thumb, 1] > rest[tips, 1].max()
+    side = 1.0 if rt.spec.side == 'right' else -1.0
+    assert side * rest[thumb, 1] > (side * rest[tips, 1]).max()
     assert (shut[tips, 0] > rest[tips, 0] + 0.03).all()
     assert 0.15 < rt.robot_length_m < 0.26
 

@@ -253,40 +253,49 @@ class GraspPipeline:
         self.source.config = config
 
     def _warm_up(self) -> None:
-        """One small request on a synthetic sphere: loads kernels, caches and the model."""
+        """One small request on a synthetic sphere: loads kernels, caches and the model (a
+        request of the robot hand's side, so that its robot stage warms up too)."""
         rng = np.random.default_rng(0)
         n = rng.normal(size=(256, 3))
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         pts = 0.04 * n
+        side = handedness.robot_hand_side(self.config.robot_hand) or 'right'
         self.generate(pts, n, GraspRequest(direction=(1.0, 0.0, 0.0), root_distance=0.08,
-                                           num_samples=1, seed=0),
+                                           num_samples=1, seed=0, hand_side=side),
                       _refine_iterations=2)
 
     # -- generation -------------------------------------------------------------------------
     def generate(self, points, normals, request: GraspRequest, *,
                  progress: ProgressFn | None = None,
-                 _refine_iterations: int | None = None) -> GraspResult:
+                 _refine_iterations: int | None = None,
+                 _mirrored_left: bool = False) -> GraspResult:
         """Grasps for ``points (P, 3)`` (+ ``normals (P, 3)`` or None) and ``request``.
 
         ``progress(stage, fraction)`` is called at the start of every stage (see
         ``common.progress.STAGES``), after every DDIM step and every refinement iteration; a
-        ``common.progress.Cancelled`` raised by it stops the request and propagates."""
-        if isinstance(request, GraspRequest) and request.hand_side == 'left':
-            from dcgrasp_ros.core.pipeline.handedness import generate_left
-            return generate_left(self, points, normals, request, progress=progress,
-                                 _refine_iterations=_refine_iterations)
+        ``common.progress.Cancelled`` raised by it stops the request and propagates.
+        ValueError when the request's hand side is not the robot hand's
+        (``handedness.check_robot_hand``). ``_mirrored_left``: the mirrored request of a left
+        one (``handedness.generate_left``; its robot stage runs on the left grasps)."""
+        if isinstance(request, GraspRequest) and not _mirrored_left:
+            handedness.check_robot_hand(self.config.robot_hand, request.hand_side)
+            if request.hand_side == 'left':
+                return handedness.generate_left(self, points, normals, request, progress=progress,
+                                                _refine_iterations=_refine_iterations)
         threads = torch.get_num_threads()
         n = self.config.cpu_threads
         limit = n > 0 and self.device.type == 'cpu' and n != threads
         if limit:
             torch.set_num_threads(n)
         try:
-            return self._generate(points, normals, request, _refine_iterations, progress)
+            return self._generate(points, normals, request, _refine_iterations, progress,
+                                  _mirrored_left)
         finally:
             if limit:
                 torch.set_num_threads(threads)
 
-    def _generate(self, points, normals, request, refine_iterations, progress) -> GraspResult:
+    def _generate(self, points, normals, request, refine_iterations, progress,
+                  mirrored_left: bool = False) -> GraspResult:
         """preprocess -> candidates -> refine -> metrics -> select -> result, timed."""
         t_start = time.perf_counter()
         notify(progress, 'preprocess', 0.0)
@@ -328,8 +337,9 @@ class GraspPipeline:
         self._scene_fields(result, scene, cloud, controls, plane, clearance)
         t_robot = time.perf_counter()
         if self.config.robot_hand != ROBOT_HAND_NONE:
-            result.robot = self.robot_stage()(result, cloud.points + torch.as_tensor(
-                cloud.centre, dtype=cloud.points.dtype, device=cloud.points.device), cloud.normals)
+            result.robot = self.robot_stage().for_pipeline(result, cloud.points + torch.as_tensor(
+                cloud.centre, dtype=cloud.points.dtype, device=cloud.points.device), cloud.normals,
+                mirrored_left)
         t_end = time.perf_counter()
         result.timings = {'preprocess_s': t_pre - t_start, 'sampling_s': t_samp - t_pre,
                           'refinement_s': t_ref - t_samp, 'metrics_s': t_met - t_ref,

@@ -52,6 +52,7 @@ from dcgrasp_ros.core.hand.model import HandOutput
 
 __all__ = ['MIRROR', 'REST_TO_ROBOT_LEFT', 'generate_left', 'mirror_points', 'mirror_axis_angle',
            'mirror_plane', 'mirror_faces', 'mirror_request', 'mirror_result', 'check_robot_hand',
+           'robot_hand_side',
            'convention_arrays', 'npz_fields', 'hand_forward', 'hand_faces', 'POINT_FIELDS', 'POSE_FIELDS']
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])
@@ -132,15 +133,26 @@ def _side(hand_side: str) -> str:
     return hand_side
 
 
+def robot_hand_side(robot_hand: str | None) -> str | None:
+    """The side of a ``robot_hand`` value ('right' or 'left', ``core.robot.spec``), or None for
+    'none' (ValueError naming ``robot_hand`` when it is no hand)."""
+    if robot_hand in (None, '', 'none'):
+        return None
+    from dcgrasp_ros.core.robot.spec import robot_hand_spec
+    return robot_hand_spec(robot_hand).side
+
+
 def check_robot_hand(robot_hand: str | None, hand_side: str) -> None:
-    """ValueError when a left grasp is asked for while a robot hand is configured: the robot
-    hands (shipped: ``allegro_right``, ``fourier_right``; or a URDF) are retargeted as right
-    hands only."""
-    if _side(hand_side) == 'left' and robot_hand not in (None, '', 'none'):
-        raise ValueError(f"GraspRequest.hand_side='left' cannot be served with "
-                         f'PipelineConfig.robot_hand={robot_hand!r}: robot hands are retargeted '
-                         f"as right hands only; accepted: hand_side 'right' with this robot "
-                         f"hand, or robot_hand 'none' for left human grasps")
+    """ValueError when the request's hand side is not the configured robot hand's side (a
+    robot hand serves the human hands of its own ``side``: ``allegro_right``,
+    ``fourier_right`` and user hands by default right, ``allegro_left`` left)."""
+    side = _side(hand_side)
+    robot_side = robot_hand_side(robot_hand)
+    if robot_side is not None and robot_side != side:
+        raise ValueError(f'GraspRequest.hand_side={side!r} cannot be served with '
+                         f'PipelineConfig.robot_hand={robot_hand!r}, a {robot_side} robot hand; '
+                         f'accepted: hand_side {robot_side!r} with this robot hand, a '
+                         f'{side} robot hand (e.g. allegro_{side}), or robot_hand \'none\'')
 
 
 def mirror_request(request):
@@ -181,12 +193,14 @@ def mirror_result(result, hand_side: str = 'left'):
 def generate_left(pipeline, points, normals, request, *, progress=None, _refine_iterations=None):
     """Left-hand grasps for ``request`` (``hand_side='left'``): the right-hand grasps of the
     mirrored cloud and request (``pipeline.generate``), mirrored back. Same seed, same
-    progress stages and cancellation as a right-hand request. ValueError when a robot hand is
-    configured (:func:`check_robot_hand`)."""
+    progress stages and cancellation as a right-hand request. With a (left) robot hand, the
+    pipeline's robot stage runs on the left grasps against the cloud mirrored back
+    (``generate(_mirrored_left=True)``), so the robot grasps are never mirrored. ValueError
+    when the robot hand is not a left one (:func:`check_robot_hand`)."""
     check_robot_hand(getattr(pipeline.config, 'robot_hand', 'none'), request.hand_side)
     right = pipeline.generate(mirror_points(points), mirror_points(normals),
                               mirror_request(request), progress=progress,
-                              _refine_iterations=_refine_iterations)
+                              _refine_iterations=_refine_iterations, _mirrored_left=True)
     return mirror_result(right, 'left')
 
 

@@ -3,7 +3,10 @@
 Runs when ``PipelineConfig.robot_hand`` is not 'none'. For N human grasps it
 
 1. **retargets** (``robot.retarget``, ``fit_base=True``): keypoint matching in the
-   robot-convention wrist frame with the per-grasp scale robot length / ``hand_length_m``,
+   robot-convention wrist frame of the grasps' side (right: ``core.hand.conventions``; left:
+   the frame ``C_L`` of ``pipeline.handedness``, which a left robot hand's spec also uses, so
+   a left human grasp goes to a left robot hand without any mirror), with the per-grasp scale
+   robot length / ``hand_length_m``,
    then the base pose and joints fitted to the unscaled human keypoints in the cloud frame;
 2. **refines** against the object cloud the human grasps were refined against
    (``robot.refine``, the distance-aware energy): the human Distance Profile -- the signed
@@ -13,7 +16,8 @@ Runs when ``PipelineConfig.robot_hand`` is not 'none'. For N human grasps it
 3. poses the robot's merged collision mesh and measures each grasp (``RobotGrasps.metrics``).
 
 :class:`RobotStage` is built once per robot hand (URDF, meshes, surface samples) and serves
-every request; everything it returns is in the caller's cloud frame, numpy float32.
+every request; everything it returns is in the caller's cloud frame, numpy float32. A robot
+hand serves the human grasps of its own side (``RobotHandSpec.side``; ValueError otherwise).
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ import torch
 from torch import Tensor
 
 from dcgrasp_ros.core.geometry import neighbour_plane_distance
-from dcgrasp_ros.core.hand import conventions
+from dcgrasp_ros.core.pipeline import handedness
 from dcgrasp_ros.core.robot.grasps import RobotGrasps
 from dcgrasp_ros.core.robot.refine import NEAR_M, ObjectCloud, RobotRefineConfig, RobotRefiner
 from dcgrasp_ros.core.robot.retarget import Retargeter
@@ -65,18 +69,35 @@ class RobotStage:
         self.name = robot_hand
         self.dtype = dtype
         self.retargeter = Retargeter(robot_hand_spec(robot_hand), dtype)
+        self.side = self.retargeter.spec.side
         self.surface = RobotSurface(self.retargeter.fk)
         self.refiner = RobotRefiner(self.retargeter, self.surface, config)
         weights = hand.weights.detach().cpu().numpy()                           # (S, 16)
         self.profile_ids = hand.profile_vertex_ids.detach().cpu().numpy()
         self.vertex_segment = weights[self.profile_ids].argmax(1)               # (k,) MANO joint
 
+    def for_pipeline(self, result, points, normals, mirrored_left: bool = False) -> RobotGrasps:
+        """The pipeline's call: ``result`` and the cloud as the pipeline holds them; with
+        ``mirrored_left`` they are the right-hand mirror of a left request
+        (``handedness.generate_left``), so the left grasps on the cloud mirrored back are
+        retargeted and the robot grasps are in the left request's frame."""
+        if mirrored_left:
+            result = handedness.mirror_result(result, 'left')
+            points, normals = handedness.mirror_points(points), handedness.mirror_points(normals)
+        return self(result, points, normals)
+
     def __call__(self, result, points, normals, refine: bool = True) -> RobotGrasps:
-        """Robot grasps of a ``GraspResult`` (right hand, caller's frame) on the object cloud
-        ``points / normals (P, 3)`` (caller's frame) it was refined against."""
+        """Robot grasps of a ``GraspResult`` (caller's frame; ``result.hand_side`` must be this
+        robot hand's side) on the object cloud ``points / normals (P, 3)`` (caller's frame) it
+        was refined against."""
         dt, rt = self.dtype, self.retargeter
+        side = str(getattr(result, 'hand_side', 'right') or 'right')
+        if side != self.side:
+            raise ValueError(f'hand_side={side!r} grasps cannot be retargeted to '
+                             f'robot_hand={self.name!r}, a {self.side} robot hand; accepted: '
+                             f'hand_side {self.side!r}')
         t0 = time.perf_counter()
-        conv = conventions.convention_arrays(result.keypoints, result.pose, result.root)
+        conv = handedness.convention_arrays(result.keypoints, result.pose, result.root, side)
         human_kp = _tensor(result.keypoints, dt)                                # (N, 21, 3)
         ret = rt.retarget(_tensor(conv['keypoints_wrist'], dt), _tensor(result.hand_length_m, dt),
                           _tensor(conv['wrist_pose_robot'], dt), keypoints=human_kp,

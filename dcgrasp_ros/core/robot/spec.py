@@ -1,8 +1,11 @@
 """Retargeting specs: how a URDF hand corresponds to the human hand.
 
-A :class:`RobotHandSpec` names, for one URDF hand, the link that carries the wrist, the
-robot-convention wrist axes in that link's frame (x out of the palm, y to the thumb side, z
-along the fingers: ``core.hand.conventions``), which robot link origins correspond to which
+A :class:`RobotHandSpec` names, for one URDF hand, its ``side`` ('right', the default, or
+'left': which human hands it serves), the link that carries the wrist, the robot-convention
+wrist axes in that link's frame (right hands: x out of the palm, y to the thumb side, z along
+the fingers, ``core.hand.conventions``; left hands: x out of the palm, y to the little-finger
+side, z along the fingers, the frame ``C_L`` of ``core.pipeline.handedness``, i.e. a right
+robot hand's frame mirrored across its own x-z plane), which robot link origins correspond to which
 human keypoints (fingertips, weight 1; one middle joint per finger, weight
 :data:`MIDDLE_WEIGHT`) and which robot links make each human hand segment (the palm and the
 three segments of every finger: ``palm``, ``index1`` ... ``thumb3``, the MANO joint names; a
@@ -13,6 +16,7 @@ retargeting spec JSON file, or a URDF file with its spec beside it (``<name>.ret
 next to ``<name>.urdf``). The JSON::
 
     {"urdf": "my_hand.urdf",                 # relative to the JSON's folder (or absolute)
+     "side": "right",                        # optional: "right" (default) or "left"
      "wrist_link": "palm_link",
      "wrist_axes": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],   # rows: robot x, y, z in the link frame
      "fingertips": {"thumb": "thumb_tip", "index": "index_tip", ...},      # at least middle
@@ -21,6 +25,7 @@ next to ``<name>.urdf``). The JSON::
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +36,7 @@ from dcgrasp_ros.core.common.constants import FINGERTIP_ORDER, JOINT_NAMES, KEYP
 from dcgrasp_ros.core.robot.urdf import SHIPPED_HANDS, URDFModel, parse_urdf, shipped_urdf
 
 __all__ = ['RobotHandSpec', 'ROBOT_HANDS', 'MIDDLE_WEIGHT', 'SPEC_SUFFIX', 'robot_hand_spec',
-           'load_spec', 'SEGMENT_NAMES']
+           'load_spec', 'SEGMENT_NAMES', 'SIDES']
 
 MIDDLE_WEIGHT = 0.25
 """Weight of the one middle joint per finger (fingertips weigh 1)."""
@@ -39,6 +44,8 @@ SPEC_SUFFIX = '.retarget.json'
 """A user URDF ``hand.urdf`` has its spec in ``hand.retarget.json`` beside it."""
 SEGMENT_NAMES = ('palm',) + JOINT_NAMES[1:]
 """Human hand segments, in MANO joint order (segment i is moved by joint i; 'palm' = wrist)."""
+SIDES = ('right', 'left')
+"""A robot hand's ``side``: the human hands (``GraspRequest.hand_side``) it serves."""
 
 
 @dataclass(frozen=True)
@@ -46,13 +53,15 @@ class RobotHandSpec:
     """``urdf``: a shipped hand's name or a URDF path; ``wrist_link``; ``wrist_axes (3, 3)``:
     rows = the robot-convention x, y, z axes in the wrist link's frame; ``pairs``: (human
     keypoint name, robot link name, weight) per matched point (fingertips end in ``_tip``);
-    ``segments``: (human segment name, robot link names) pairs (module docstring)."""
+    ``segments``: (human segment name, robot link names) pairs; ``side``: 'right' or 'left'
+    (module docstring)."""
     name: str
     urdf: str
     wrist_link: str
     wrist_axes: tuple
     pairs: tuple
     segments: tuple = ()
+    side: str = 'right'
 
     def load(self) -> URDFModel:
         return shipped_urdf(self.urdf) if self.urdf in SHIPPED_HANDS else parse_urdf(self.urdf)
@@ -60,6 +69,9 @@ class RobotHandSpec:
     def check(self, model: URDFModel) -> None:
         """Every named link exists and the wrist axes are a rotation (ValueError otherwise)."""
         where = f'robot hand spec {self.name!r}'
+        if self.side not in SIDES:
+            raise ValueError(f'{where}: side={self.side!r} is invalid; accepted: '
+                             f"{', '.join(map(repr, SIDES))}")
         links = set(model.link_names)
         named = [self.wrist_link] + [p[1] for p in self.pairs] + [n for _, s in self.segments for n in s]
         missing = sorted({n for n in named if n not in links})
@@ -82,8 +94,26 @@ def _pairs(tips: dict, middles: dict) -> tuple:
     return out + tuple((name, link, MIDDLE_WEIGHT) for name, link in middles.items())
 
 
-def _allegro_segments() -> tuple:
-    fingers = {'index': 0, 'middle': 4, 'ring': 8}
+def _allegro_fingers(side: str) -> dict:
+    """Human finger -> first Allegro joint number. The left URDF is the right one mirrored
+    across its x-z plane with the finger names kept, so its finger 8 (beside the thumb, -y) is
+    the index finger and its finger 0 the ring finger."""
+    return {'index': 0, 'middle': 4, 'ring': 8} if side == 'right' else \
+        {'index': 8, 'middle': 4, 'ring': 0}
+
+
+def _allegro(side: str) -> 'RobotHandSpec':
+    """The dex-urdf Allegro hand of one side: 4 fingers (no pinky); its base frame is already
+    that side's robot convention (right: y to the thumb, left: y to the little-finger side)."""
+    f = _allegro_fingers(side)
+    return RobotHandSpec(
+        f'allegro_{side}', f'allegro_{side}', 'wrist', ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
+        _pairs({'thumb': 'link_15.0_tip', **{n: f'link_{j + 3}.0_tip' for n, j in f.items()}},
+               {'thumb3': 'link_15.0', **{f'{n}2': f'link_{j + 2}.0' for n, j in f.items()}}),
+        _allegro_segments(f), side)
+
+
+def _allegro_segments(fingers: dict) -> tuple:
     out = [('palm', ('base_link',))]
     for f, j in fingers.items():
         out += [(f'{f}1', (f'link_{j}.0', f'link_{j + 1}.0')), (f'{f}2', (f'link_{j + 2}.0',)),
@@ -105,14 +135,8 @@ def _fourier_segments() -> tuple:
 
 
 ROBOT_HANDS = {
-    # dex-urdf Allegro: base frame already in the robot convention; 4 fingers (no pinky)
-    'allegro_right': RobotHandSpec(
-        'allegro_right', 'allegro_right', 'wrist', ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
-        _pairs({'thumb': 'link_15.0_tip', 'index': 'link_3.0_tip', 'middle': 'link_7.0_tip',
-                'ring': 'link_11.0_tip'},
-               {'thumb3': 'link_15.0', 'index2': 'link_2.0', 'middle2': 'link_6.0',
-                'ring2': 'link_10.0'}),
-        _allegro_segments()),
+    'allegro_right': _allegro('right'),
+    'allegro_left': _allegro('left'),
     # Fourier: fingers along -z, thumb side +x, palm facing +y of R_hand_base_link
     'fourier_right': RobotHandSpec(
         'fourier_right', 'fourier_right', 'R_hand_base_link', ((0, 1, 0), (1, 0, 0), (0, 0, -1)),
@@ -144,6 +168,9 @@ def load_spec(path: str | Path) -> RobotHandSpec:
     urdf = Path(_field(data, 'urdf', where, str))
     urdf = urdf if urdf.is_absolute() else (path.parent / urdf)
     tips = _field(data, 'fingertips', where, dict)
+    side = data.get('side', 'right')
+    if side not in SIDES:
+        raise ValueError(f'{where}: "side" must be one of {list(SIDES)}, got {side!r}')
     segments = data.get('segments', {})
     if not isinstance(segments, dict) or any(s not in SEGMENT_NAMES for s in segments):
         raise ValueError(f'{where}: "segments" must map segment names {list(SEGMENT_NAMES)} '
@@ -152,7 +179,7 @@ def load_spec(path: str | Path) -> RobotHandSpec:
                          tuple(tuple(float(v) for v in row)
                                for row in _field(data, 'wrist_axes', where, list)),
                          _pairs(tips, data.get('middles', {})),
-                         tuple((k, tuple(v)) for k, v in segments.items()))
+                         tuple((k, tuple(v)) for k, v in segments.items()), side)
 
 
 def robot_hand_spec(value: str) -> RobotHandSpec:
@@ -172,7 +199,6 @@ def robot_hand_spec(value: str) -> RobotHandSpec:
                              f'{spec.name!r} beside it; {accepted}')
         loaded = load_spec(spec)
         if Path(loaded.urdf) != path.resolve():
-            loaded = RobotHandSpec(loaded.name, str(path.resolve()), loaded.wrist_link,
-                                   loaded.wrist_axes, loaded.pairs, loaded.segments)
+            loaded = dataclasses.replace(loaded, urdf=str(path.resolve()))
         return loaded
     raise ValueError(f'robot_hand={str(value)!r} is not a shipped hand nor an existing file; {accepted}')

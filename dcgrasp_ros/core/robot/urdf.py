@@ -24,6 +24,7 @@ __all__ = ['Geometry', 'Link', 'Joint', 'URDFModel', 'parse_urdf', 'rpy_matrix',
 ROBOTS_DIR = Path(__file__).resolve().parents[2] / 'robots'
 """``dcgrasp_ros/robots``: the shipped robot hands, one folder each."""
 SHIPPED_HANDS = {'allegro_right': 'allegro_right/allegro_hand_right.urdf',
+                 'allegro_left': 'allegro_left/allegro_hand_left.urdf',
                  'fourier_right': 'fourier_right/fourier_right_hand_12dof.urdf'}
 """Name -> URDF path under :data:`ROBOTS_DIR`."""
 MOVING_TYPES = ('revolute', 'continuous', 'prismatic')
