@@ -54,6 +54,19 @@ def test_generate_refuses_a_left_hand_with_a_robot_hand(tmp_path, capsys):
     assert not (tmp_path / 'x.npz').exists()
 
 
+def test_generate_a_left_hand_with_the_left_allegro_hand(tmp_path, capsys):
+    _, left_obj = _clouds(tmp_path)
+    assert _generate(left_obj, tmp_path / 'l.npz', '--direction', '-0.2', '0', '-1',
+                     '--hand-side', 'left', '--robot-hand', 'allegro_left') == 0
+    out = np.load(tmp_path / 'l.npz')
+    assert (str(out['hand_side']), str(out['robot_hand'])) == ('left', 'allegro_left')
+    assert out['robot_joint_positions'].shape == (2, 16) and out['robot_fingertips'].shape == (2, 4, 3)
+    code = _generate(left_obj, tmp_path / 'r.npz', '--robot-hand', 'allegro_left')
+    err = capsys.readouterr().err
+    assert code == 2 and "hand_side='right'" in err and 'a left robot hand' in err
+    assert not (tmp_path / 'r.npz').exists()
+
+
 def test_the_client_rebuilds_a_left_result_with_the_left_hand(tmp_path):
     from dcgrasp_ros import client, conversions as conv
     from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspPipeline, GraspRequest, PipelineConfig

@@ -3,8 +3,9 @@ and domain, bounded spin loops (tests/ros_harness.py).
 
 A left request on the mirrored cloud is answered with the mirror image of the right answer on
 every topic; a node with a robot hand publishes grasp/robot_joint_states, grasp/robot_marker and
-grasp/robot_base_pose and a ``robot`` block per grasp, and refuses left requests by name; a node
-without one has no robot topics.
+grasp/robot_base_pose and a ``robot`` block per grasp, and refuses requests of the other hand
+side by name (a right robot hand left requests; ``allegro_left`` serves left requests and goals
+and refuses right ones); a node without one has no robot topics.
 """
 import math
 import os
@@ -262,3 +263,54 @@ def test_the_robot_stage_end_to_end_on_topics_json_and_action(real_robot):
     metrics = dict(zip(g.robot_metric_names, g.robot_metric_values))
     assert metrics['max_penetration_m'] == pytest.approx(block['metrics']['max_penetration_m'], abs=1e-6)
     client.destroy()
+
+
+# ------------------------------------------------------------------ a left robot hand
+
+@pytest.fixture(scope='module')
+def left_robot(ros):
+    """A node whose own pipeline retargets left grasps to the shipped left Allegro hand."""
+    node, topics = _node(ros, '/allegro_left', [Parameter('robot_hand', value='allegro_left'),
+                                                Parameter('checkpoint', value='none')])
+    sinks = _robot_sinks(ros, '/allegro_left')
+    topics.wait_connected(node)
+    assert ros.spin_until(lambda: node.out.robot_marker_pub.get_subscription_count() >= 1, 10.0)
+    return node, topics, sinks
+
+
+def test_a_left_robot_hand_serves_left_requests_and_goals(left_robot):
+    """A left JSON request and a left goal are served with allegro_left grasps (the same
+    robot grasps both ways); a right request is refused by name."""
+    from rclpy.action import ActionClient
+    from geometry_msgs.msg import Vector3
+    GenerateGrasps = pytest.importorskip('dcgrasp_interfaces.action').GenerateGrasps
+    node, topics, sinks = left_robot
+    res, _, _, _ = _serve(node, topics, cloud(mirror=True),
+                          {'request_id': 'left-allegro', 'hand_side': 'left', 'num_samples': 2,
+                           'seed': 3, 'direction': [0.0, 0.0, -1.0], 'root_distance': 0.07})
+    assert res['hand_side'] == 'left' and res['robot']['hand'] == 'allegro_left'
+    assert topics.ros.spin_until(lambda: all(sinks.values()), 20.0), {k: len(v) for k, v in sinks.items()}
+    b = res['best_index']
+    block = res['grasps'][b]['robot']
+    assert len(block['joint_positions']) == 16 and block['metrics']['joint_limit_violation'] == 0.0
+    js = sinks['robot_joint_states'][-1]
+    np.testing.assert_allclose(js.position, block['joint_positions'], atol=1e-6)
+    client = ActionClient(topics.ros.tester, GenerateGrasps, '/allegro_left/generate_grasps')
+    assert client.wait_for_server(timeout_sec=10.0)
+    sent = client.send_goal_async(GenerateGrasps.Goal(
+        direction=Vector3(x=0.0, y=0.0, z=-1.0), root_distance=0.07, num_samples=2, seed=3,
+        hand_side='left'))
+    assert topics.ros.spin_until(sent.done, 20.0)
+    done = sent.result().get_result_async()
+    assert topics.ros.spin_until(done.done, 120.0)
+    out = done.result().result
+    assert out.status == 'ok', out.error
+    assert out.robot_hand == 'allegro_left' and out.hand_side == 'left'
+    np.testing.assert_allclose(out.grasps[b].robot_joint_positions, block['joint_positions'],
+                               atol=1e-5)
+    client.destroy()
+    assert topics.ros.spin_until(node.idle, 60.0)
+    refused = topics.request({'request_id': 'right-on-left', 'num_samples': 1}, timeout=10.0)
+    assert (refused['status'], refused['error_code']) == ('error', 'invalid_request')
+    assert "hand_side='right'" in refused['error'] and "robot_hand='allegro_left'" in refused['error']
+    assert 'a left robot hand' in refused['error']
