@@ -8,7 +8,11 @@ Protocol
 * Requests: the benchmark's scale-study control streams and request seeds of that object and
   scale (``plan.sample_controls`` / ``plan.stream_seed`` with the keys of ``plan.plan_jobs``),
   ``requests_per_object`` requests of ``samples_per_request`` grasps, the default pipeline
-  (shipped weights, ``robot_hand='none'``), so every hand sees the same human grasps.
+  (shipped weights, ``robot_hand='none'``), so every hand of a side sees the same human
+  grasps. A left robot hand (``RobotHandSpec.side``, e.g. ``allegro_left``) is measured on
+  LEFT requests: the same control streams and seeds with ``hand_side='left'`` and the direction
+  mirrored across x = 0 (:func:`left_request`; on a mirror-symmetric object the left grasps
+  are exactly the mirror images of the right ones).
 * Per robot hand and grasp, twice: plain retargeting (``RobotStage(..., refine=False)``) and
   retargeting + refinement (the pipeline's robot stage). Measured:
   - **depth**: the deepest point of the posed robot collision mesh inside the true mesh (its
@@ -24,10 +28,12 @@ Protocol
   - **fingertip error**: mean distance of the robot fingertip frames to the human fingertips;
   - **time per 8 grasps**: wall-clock seconds of retargeting (+ refinement) in the robot stage
     per request, scaled to 8 grasps; the load average of the machine is recorded beside it.
+
+Runs of different hands on the same protocol merge into one record (:func:`merge_records`).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 import os
 import time
 from typing import Callable, Optional
@@ -43,12 +49,14 @@ from dcgrasp_ros.core.evaluation.render import HAND_RGB, OBJECT_RGB, render_grid
 from dcgrasp_ros.core.metrics.context import ObjectContext
 from dcgrasp_ros.core.metrics.simulation import simulate_grasp
 from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspPipeline, PipelineConfig
+from dcgrasp_ros.core.pipeline.handedness import mirror_points
 from dcgrasp_ros.core.pipeline.robot_stage import CONTACT_THRESHOLD_M, RobotStage
 from dcgrasp_ros.core.robot.refine import fingertip_pads
 from dcgrasp_ros.core.robot.surface import RobotSurface
 
 __all__ = ['RobotHandsConfig', 'run_robot_hands', 'summarise', 'robot_hands_markdown',
-           'render_robot_gallery', 'DONE_WHEN', 'EVAL_SPACING_M', 'MODES']
+           'render_robot_gallery', 'DONE_WHEN', 'EVAL_SPACING_M', 'MODES', 'left_request',
+           'merge_records', 'PROTOCOL_KEYS']
 
 EVAL_SPACING_M = 0.003
 """Spacing of the evaluation's surface samples of the robot mesh, metres."""
@@ -58,12 +66,15 @@ DONE_WHEN = {'hand': 'allegro_right', 'mode': 'refined', 'pen_1cm_pct': 10.0,
              'time_per_8_ms': 300.0}
 """Issue 15's Done-when for the Allegro refined grasps (limits; fingertips: at least)."""
 ROBOT_RGB = (0.62, 0.62, 0.66)
+PROTOCOL_KEYS = ('objects', 'scale', 'requests_per_object', 'samples_per_request', 'num_points',
+                 'seed', 'simulate')
+"""Config fields two records must share to be merged (:func:`merge_records`)."""
 
 
 @dataclass(frozen=True)
 class RobotHandsConfig:
     """What :func:`run_robot_hands` measures (module docstring)."""
-    hands: tuple = ('allegro_right', 'fourier_right')
+    hands: tuple = ('allegro_right', 'fourier_right', 'allegro_left')
     objects: tuple = EVAL_OBJECTS
     scale: float = 1.0
     requests_per_object: int = 1
@@ -120,6 +131,14 @@ def _requests(cfg: RobotHandsConfig, name: str):
             for i, c in enumerate(ctrl)]
 
 
+def left_request(request):
+    """The left request of a benchmark request: ``hand_side='left'``, the direction mirrored
+    across x = 0 (None stays None); every other control and the seed kept."""
+    direction = None if request.direction is None else \
+        tuple(float(v) for v in mirror_points(request.direction))
+    return replace(request, hand_side='left', direction=direction)
+
+
 def run_robot_hands(cfg: RobotHandsConfig, log: Callable[[str], None] = print,
                     gallery: Optional[str] = None) -> dict:
     """Run the protocol; returns a JSON-able record (``grasps``: one row per hand, mode and
@@ -128,14 +147,18 @@ def run_robot_hands(cfg: RobotHandsConfig, log: Callable[[str], None] = print,
     pipe = GraspPipeline(PipelineConfig())
     stages = {h: RobotStage(h, pipe.hand) for h in cfg.hands}
     scorers = {h: _Scorer(s) for h, s in stages.items()}
+    sides = tuple(dict.fromkeys(s.side for s in stages.values()))
     rows, timing, scenes = [], [], []
     for name in cfg.objects:
         cloud = eval_cloud(name, cfg.scale, cfg.num_points, cfg.seed)
         ctx = ObjectContext(cloud.points, cloud.normals, cloud.mesh)
         for r, request in enumerate(_requests(cfg, name)):
-            res = pipe.generate(cloud.points, cloud.normals, request)
+            human = {side: pipe.generate(cloud.points, cloud.normals,
+                                         request if side == 'right' else left_request(request))
+                     for side in sides}
             shown = {}
             for hand, stage in stages.items():
+                res = human[stage.side]
                 for mode in MODES:
                     t0 = time.perf_counter()
                     robot = stage(res, cloud.points, cloud.normals, refine=mode == 'refined')
@@ -146,21 +169,45 @@ def run_robot_hands(cfg: RobotHandsConfig, log: Callable[[str], None] = print,
                                    'solve_s': per8 * (robot.timings['retarget_s']
                                                       + robot.timings['refine_s'] * (mode == 'refined'))})
                     for g, row in enumerate(scorers[hand].score(robot, ctx, cfg.simulate)):
-                        rows.append({'hand': hand, 'mode': mode, 'object': name, 'request': r,
-                                     'grasp': g, **row})
+                        rows.append({'hand': hand, 'side': stage.side, 'mode': mode,
+                                     'object': name, 'request': r, 'grasp': g, **row})
                     shown[(hand, mode)] = robot
             done = [x for x in rows if x['object'] == name and x['request'] == r]
             log(f'[robot-hands] {name} request {r}: mean max depth ' + ', '.join(
                 f'{h} {m} {1000 * np.mean([x["depth_m"] for x in done if (x["hand"], x["mode"]) == (h, m)]):.1f} mm'
                 for h in cfg.hands for m in MODES))
             if r == 0 and name in cfg.gallery_objects:
-                scenes.append((cloud, res, shown))
+                scenes.append((cloud, human, shown))
     out = {'schema': 'dcgrasp-robot-hands/1', 'config': asdict(cfg), 'grasps': rows,
            'timing': timing, 'summary': summarise(rows, timing),
            'total_s': time.perf_counter() - t_start}
     if gallery and scenes:
-        render_robot_gallery(gallery, scenes, cfg.hands)
+        render_robot_gallery(gallery, scenes, cfg.hands, {h: s.side for h, s in stages.items()})
         out['gallery'] = str(gallery)
+    return out
+
+
+def merge_records(old: dict, new: dict) -> dict:
+    """One record of two runs of the same protocol (:data:`PROTOCOL_KEYS`; ValueError naming
+    the fields that differ): ``new``'s hands replace theirs in ``old``, the summary is
+    recomputed, ``runs`` lists each run (command, git, date, minutes, hands, gallery)."""
+    diff = [k for k in PROTOCOL_KEYS if old['config'].get(k) != new['config'].get(k)]
+    if diff:
+        raise ValueError(f'cannot merge robot-hands records with different {diff}: '
+                         f'{[old["config"].get(k) for k in diff]} vs {[new["config"].get(k) for k in diff]}')
+    hands = [h for h in old['config']['hands'] if h not in new['config']['hands']]
+
+    def runs(rec):
+        return rec.get('runs') or [{k: rec.get(k) for k in ('command_line', 'git', 'created',
+                                                            'total_s', 'gallery')}
+                                   | {'hands': list(rec['config']['hands'])}]
+    kept = [dict(run, hands=[h for h in run['hands'] if h in hands]) for run in runs(old)]
+    rows = [r for r in old['grasps'] if r['hand'] in hands] + new['grasps']
+    timing = [t for t in old['timing'] if t['hand'] in hands] + new['timing']
+    out = {**new, 'config': {**new['config'], 'hands': hands + list(new['config']['hands'])},
+           'grasps': rows, 'timing': timing, 'summary': summarise(rows, timing),
+           'runs': [run for run in kept if run['hands']] + runs(new)}
+    out['total_s'] = float(sum(run['total_s'] or 0.0 for run in out['runs']))
     return out
 
 
@@ -215,15 +262,25 @@ def _verdicts(summary: dict) -> list[str]:
     return out
 
 
-def robot_hands_markdown(result: dict, command: str, gallery_rel: Optional[str]) -> str:
-    """The BENCHMARKS.md region ``robot-hands`` of a :func:`run_robot_hands` record."""
+def robot_hands_markdown(result: dict, command: str, gallery_rel) -> str:
+    """The BENCHMARKS.md region ``robot-hands`` of a :func:`run_robot_hands` record;
+    ``gallery_rel``: the gallery's path relative to BENCHMARKS.md, a list of them (merged
+    runs), or None."""
     cfg, s = result['config'], result['summary']
+    if result.get('runs'):
+        made = 'Merged from ' + '; '.join(
+            f'`{run["command_line"]}` on {run.get("created", "?")} (git {run.get("git", "?")}, '
+            f'{(run.get("total_s") or 0.0) / 60:.1f} min: {", ".join(run["hands"])})'
+            for run in result['runs']) + '.'
+    else:
+        made = (f'Generated by `{command}` on {result.get("created", "?")} (git '
+                f'{result.get("git", "?")}, {result["total_s"] / 60:.1f} min).')
     L = ['## Robot hands: plain retargeting vs refinement against the object', '',
-         f'Generated by `{command}` on {result.get("created", "?")} (git {result.get("git", "?")}, '
-         f'{result["total_s"] / 60:.1f} min). Objects {", ".join(cfg["objects"])} at '
+         f'{made} Objects {", ".join(cfg["objects"])} at '
          f'{cfg["scale"] * 100:.0f} %, {cfg["requests_per_object"]} request(s) of '
          f'{cfg["samples_per_request"]} grasps each (the benchmark\'s control streams and seeds), '
-         'the default pipeline\'s human grasps; every number is measured against the true '
+         'the default pipeline\'s human grasps (left robot hands: left grasps of the same '
+         'streams, direction mirrored across x = 0); every number is measured against the true '
          'object mesh (protocol: `dcgrasp_ros/core/evaluation/robot_hands.py`).', '',
          '| Hand | Grasps | Pen 1 cm % ↓ | Mean max depth mm ↓ | Fingertips within 5 mm ↑ | '
          'Sim. displacement cm ↓ | Fingertip error to human mm | Time per 8 grasps ms ↓ | '
@@ -246,25 +303,32 @@ def robot_hands_markdown(result: dict, command: str, gallery_rel: Optional[str])
           'the robot stage, median over requests, scaled to 8 grasps; "Stage" adds the posed '
           'mesh and the per-grasp metrics. The machine is shared; its load average (1 min) '
           'during the run is in the last column.']
-    if gallery_rel:
-        L += ['', f'![robot-hand gallery]({gallery_rel})', '',
-              'Rows: objects; columns: the human grasp, plain retargeting and the refined grasp '
-              'of each robot hand.']
+    galleries = [gallery_rel] if isinstance(gallery_rel, str) else list(gallery_rel or [])
+    for rel in dict.fromkeys(galleries):
+        L += ['', f'![robot-hand gallery]({rel})']
+    if galleries:
+        L += ['', 'Rows: objects; columns: the human grasp (of each side), plain retargeting and '
+              'the refined grasp of each robot hand.']
     return '\n'.join(L) + '\n'
 
 
-def render_robot_gallery(path: str, scenes: list, hands: tuple) -> None:
-    """One row per object: the human grasp, then plain and refined grasps of every hand (the
-    request's best grasp)."""
-    cells, titles = [], []
-    for cloud, res, shown in scenes:
+def render_robot_gallery(path: str, scenes: list, hands: tuple, sides: dict | None = None) -> None:
+    """One row per object: the human grasp of each side (``scenes``: (cloud, {side: result},
+    {(hand, mode): robot grasps})), then plain and refined grasps of every hand (the request's
+    best grasp); ``sides``: hand -> side (default right)."""
+    sides = sides or {}
+    cells, titles, cols = [], [], 0
+    for cloud, human, shown in scenes:
         obj = (np.asarray(cloud.mesh.vertices), np.asarray(cloud.mesh.faces), OBJECT_RGB)
-        b = res.best_index
-        cells.append([obj, (res.hand_vertices[b], res.hand_faces, HAND_RGB)])
-        titles.append(f'{cloud.name}: human')
+        for side, res in human.items():
+            b = res.best_index
+            cells.append([obj, (res.hand_vertices[b], res.hand_faces, HAND_RGB)])
+            titles.append(f'{cloud.name}: human' + ('' if side == 'right' else ' (left)'))
         for hand in hands:
+            b = human[sides.get(hand, 'right')].best_index
             for mode in MODES:
                 robot = shown[(hand, mode)]
                 cells.append([obj, (robot.vertices[b], robot.faces, ROBOT_RGB)])
-                titles.append(f'{hand.split("_")[0]} {mode}')
-    render_grid(path, cells, titles, cols=1 + 2 * len(hands), size=2.4)
+                titles.append(f'{hand.rsplit("_", 1)[0]}{" L" if hand.endswith("_left") else ""} {mode}')
+        cols = len(human) + 2 * len(hands)
+    render_grid(path, cells, titles, cols=cols, size=2.4)
