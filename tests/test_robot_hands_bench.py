@@ -4,6 +4,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dcgrasp_ros.core.evaluation.robot_hands import RobotHandsConfig, robot_hands_markdown, summarise
@@ -63,3 +64,47 @@ def test_config_refuses_unknown_objects():
         RobotHandsConfig(objects=('teapot',))
     with pytest.raises(ValueError, match='requests_per_object'):
         RobotHandsConfig(requests_per_object=0)
+
+
+def _record(hands, objects=('mug',), command='python x.py', total_s=60.0, gallery='g.png'):
+    rows, timing = _rows()
+    rows = [dict(r, hand=h) for h in hands for r in rows]
+    timing = [dict(t, hand=h) for h in hands for t in timing]
+    return {'config': {'hands': list(hands), 'objects': list(objects), 'scale': 1.0,
+                       'requests_per_object': 1, 'samples_per_request': 4, 'num_points': 2048,
+                       'seed': 0, 'simulate': True},
+            'grasps': rows, 'timing': timing, 'summary': summarise(rows, timing),
+            'total_s': total_s, 'created': 'today', 'git': 'abc', 'command_line': command,
+            'gallery': gallery}
+
+
+def test_merged_records_keep_the_old_hands_and_list_both_runs():
+    from dcgrasp_ros.core.evaluation.robot_hands import merge_records
+    old = _record(['allegro_right', 'fourier_right'], command='python old.py', total_s=600.0)
+    new = _record(['allegro_left', 'fourier_right'], command='python new.py', total_s=120.0,
+                  gallery='left.png')
+    new['grasps'] = [dict(r, depth_m=0.0) for r in new['grasps']]
+    m = merge_records(old, new)
+    assert m['config']['hands'] == ['allegro_right', 'allegro_left', 'fourier_right']
+    assert m['summary']['fourier_right/plain']['mean_max_depth_mm'] == 0.0     # re-measured
+    assert m['summary']['allegro_right/plain']['mean_max_depth_mm'] == pytest.approx(9.0)
+    assert [r['hands'] for r in m['runs']] == [['allegro_right'], ['allegro_left', 'fourier_right']]
+    assert m['total_s'] == pytest.approx(720.0)
+    text = robot_hands_markdown(m, 'unused', ['g.png', 'left.png'])
+    assert 'Merged from `python old.py`' in text and '`python new.py`' in text
+    assert '| allegro_left plain | 4 | 0.0 | 0.00 |' in text
+    assert '![robot-hand gallery](g.png)' in text and '![robot-hand gallery](left.png)' in text
+    with pytest.raises(ValueError, match="different \\['objects'\\]"):
+        merge_records(old, _record(['allegro_left'], objects=('apple',)))
+
+
+def test_left_requests_mirror_the_direction():
+    from dcgrasp_ros.core.evaluation.robot_hands import left_request
+    from dcgrasp_ros.core.pipeline.config import GraspRequest
+    req = GraspRequest(direction=(0.3, -0.2, -1.0), root_distance=0.08, num_samples=8, seed=5)
+    left = left_request(req)
+    want = np.asarray(req.direction) * [-1.0, 1.0, 1.0]                  # x negated, unit
+    assert left.hand_side == 'left' and np.allclose(left.direction, want)
+    assert np.allclose(np.linalg.norm(left.direction), 1.0)
+    assert (left.root_distance, left.num_samples, left.seed) == (0.08, 8, 5)
+    assert left_request(GraspRequest(seed=1)).direction is None
