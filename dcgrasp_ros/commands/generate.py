@@ -39,8 +39,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         'right grasp on the mirrored object (core.pipeline.handedness)')
     p.add_argument('--robot-hand', default='none', metavar='NAME|URDF',
                    help="also retarget every grasp to a robot hand and refine it: 'allegro_right', "
-                        "'fourier_right', a retargeting spec .json, or a .urdf with its "
-                        "'<name>.retarget.json' beside it; default 'none' (right hands only)")
+                        "'fourier_right', 'allegro_left' (with --hand-side left), a retargeting "
+                        "spec .json, or a .urdf with its '<name>.retarget.json' beside it; a robot "
+                        "hand serves only its own side (exit 2 otherwise); default 'none'")
     p.add_argument('--checkpoint', default=None, metavar='DIR',
                    help="diffusion checkpoint directory (default: the shipped weights; 'none': "
                         'placement candidates + refinement only)')
