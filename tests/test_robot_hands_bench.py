@@ -84,6 +84,7 @@ def test_merged_records_keep_the_old_hands_and_list_both_runs():
     new = _record(['allegro_left', 'fourier_right'], command='python new.py', total_s=120.0,
                   gallery='left.png')
     new['grasps'] = [dict(r, depth_m=0.0) for r in new['grasps']]
+    new['config']['objects'] = tuple(new['config']['objects'])     # as a fresh run has it
     m = merge_records(old, new)
     assert m['config']['hands'] == ['allegro_right', 'allegro_left', 'fourier_right']
     assert m['summary']['fourier_right/plain']['mean_max_depth_mm'] == 0.0     # re-measured

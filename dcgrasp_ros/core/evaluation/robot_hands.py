@@ -34,6 +34,7 @@ Runs of different hands on the same protocol merge into one record (:func:`merge
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
+import json
 import os
 import time
 from typing import Callable, Optional
@@ -191,6 +192,7 @@ def merge_records(old: dict, new: dict) -> dict:
     """One record of two runs of the same protocol (:data:`PROTOCOL_KEYS`; ValueError naming
     the fields that differ): ``new``'s hands replace theirs in ``old``, the summary is
     recomputed, ``runs`` lists each run (command, git, date, minutes, hands, gallery)."""
+    old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))   # tuples -> lists
     diff = [k for k in PROTOCOL_KEYS if old['config'].get(k) != new['config'].get(k)]
     if diff:
         raise ValueError(f'cannot merge robot-hands records with different {diff}: '
