@@ -212,6 +212,20 @@ dcgrasp:
       depenetrate: true
       # Largest translation of the ``depenetrate`` push-out (m). Accepted: number >= 0.0 m.
       max_push_m: 0.04
+      # With a support plane, before the push-out: starts whose hand or forearm capsule reach
+      # below the plane are tried lifted along its normal, and rotated about their intended
+      # contacts (forearm at most horizontal) and lifted, when that lowers L_opt (see
+      # ``depenetrate``). Accepted: true or false.
+      plane_lift: true
+      # After the loop, candidates whose full hand is still deeper than ``tau_col +
+      # fail_margin_m`` in the object get this many more steps with the hand vertices that are
+      # deeper than ``tau_col`` added to the loop's collision vertices (the loop checks only
+      # ``num_collision_vertices`` of them: the rest went through thin parts unseen); 0: off.
+      # Accepted: integer in [0, 1000] steps.
+      polish_iterations: 10
+      # Most vertices the polish adds (the deepest of the union over those candidates).
+      # Accepted: integer in [1, 1000].
+      polish_vertices: 128
       # A result is ``failed`` when its max penetration exceeds tau_col + this margin.
       # Accepted: number >= 0.0 m.
       fail_margin_m: 0.001

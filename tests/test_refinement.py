@@ -17,6 +17,9 @@ from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.refinement import (LOSS_NAMES, GraspEnergy, RefinementConfig,
                                          collision_vertex_ids, penetration_depth, refine,
                                          robust_signed_distance)
+from dcgrasp_ros.core.refinement.depenetrate import _tilt_forearm_up, lift_above_plane, plane_clearance
+from dcgrasp_ros.core.refinement.energy import vertex_depths
+from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 
 RADIUS = 0.04
 FAR = 1.0   # a target profile this far gives w_i = exp(-5000) = 0: L_ge switched off
@@ -390,3 +393,104 @@ def test_contact_attraction_pulls_gaps_not_penetration(hand, sphere, good):
     far = GraspEnergy(hand, beta, torch.full_like(prof, FAR), rd, p, pts, nrm, cfg, ids)
     assert bool((lifted > 1e-6).all()) and bool((pressed < 0.1 * lifted).all()), (lifted, pressed)
     assert bool((far(t + 0.005 * out, p)['contact'] == 0).all())   # no intended contact: off
+
+
+def test_polish_checks_the_vertices_the_loop_missed(hand):
+    """A small ball through the back of the hand, far from every profile vertex: the loop
+    checks only the profile vertices here (no collision vertices, no object -> hand term, no
+    target), so it leaves the hand 15 mm deep; the polish adds the vertices found deep in the
+    full hand and gets them out (polish off: they stay in)."""
+    beta = torch.zeros(1, 10)
+    t0, p0 = torch.zeros(1, 3), torch.zeros(1, 16, 3)
+    with torch.no_grad():
+        v = hand(t0, p0, beta).vertices[0]                           # (S, 3)
+    prof_v = v[hand.profile_vertex_ids]
+    far = torch.cdist(v, prof_v).amin(1)                             # distance to the profile
+    centre = v[int(far.argmax())]
+    assert float(far.max()) > 0.02                                   # the ball misses them
+    pts, nrm = sphere_cloud(n=512, radius=0.015)
+    pts = pts + centre
+    cfg = RefinementConfig(num_collision_vertices=0, object_hand_radius_m=1e-4, depenetrate=False,
+                           w_root=0.0, w_contact=0.0)
+    target = torch.full((1, hand.profile_vertex_ids.numel()), FAR)
+    r = torch.tensor([0.05])
+    off = refine(hand, t0, p0, beta, target, r, pts, nrm, cfg.replace(polish_iterations=0))
+    on = refine(hand, t0, p0, beta, target, r, pts, nrm, cfg.replace(polish_iterations=30))
+    assert float(off.max_penetration_m[0]) > 0.01 and bool(off.failed[0])
+    assert float(on.max_penetration_m[0]) < 0.8 * float(off.max_penetration_m[0]), \
+        (off.max_penetration_m, on.max_penetration_m)
+    assert on.iterations > off.iterations
+    pen = penetration_depth(hand(on.translation, on.pose, beta).vertices, pts, nrm, k=4)
+    assert torch.allclose(pen, on.max_penetration_m, atol=1e-6)
+
+
+def test_vertex_depths_per_vertex(sphere):
+    pts, nrm = sphere
+    q = torch.tensor([[[0.0, 0.0, RADIUS - 0.01], [0.0, 0.0, RADIUS + 0.01], [0.0, 0.0, 1.0]]])
+    d = vertex_depths(q, pts, nrm, NearestNeighbours(pts), 4)
+    assert d.shape == (1, 3)
+    assert float(d[0, 0]) == pytest.approx(0.01, abs=1e-3)
+    assert float(d[0, 1]) == 0.0 and float(d[0, 2]) == 0.0      # outside / outside the box
+    assert float(vertex_depths(q, pts, nrm, NearestNeighbours(pts), 4,
+                               skip=torch.tensor([[True, False, False]]))[0, 0]) == 0.0
+
+
+def table_energy(hand, sphere, good):
+    """(config, plane, GraspEnergy) of the good grasps with the sphere resting on z = -R."""
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    plane = torch.tensor([0.0, 0.0, 1.0, RADIUS])
+    cfg = RefinementConfig()
+    ids = torch.cat([hand.profile_vertex_ids, collision_vertex_ids(hand, cfg.num_collision_vertices)])
+    return cfg, plane, GraspEnergy(hand, beta, prof, rd, p, pts, nrm, cfg, ids, plane)
+
+
+def test_starts_below_the_table_are_lifted_or_tilted_up(hand, sphere, good):
+    """The sphere rests on the plane z = -R; the grasp from below (candidate 2) has its hand
+    and forearm under the table: lift_above_plane gives a start whose full hand and forearm
+    capsule clear it, at a lower L_opt; candidates above the table are left alone."""
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    cfg, plane, energy = table_energy(hand, sphere, good)
+    total0 = energy(t, p, refresh=True, terms=False)
+    below = plane_clearance(energy, t, p)
+    assert float(below[2]) > 0.02                                   # really under the table
+    t2, p2, total2 = lift_above_plane(energy, t, p, total0)
+    after = plane_clearance(energy, t2, p2)
+    assert float(after[2]) < 1e-6 and float(total2[2]) < float(total0[2]), (after, total0, total2)
+    assert torch.allclose(total2, energy(t2, p2, refresh=True, terms=False), rtol=1e-4, atol=1e-9)
+    clear = below == 0
+    assert torch.equal(t2[clear], t[clear]) and torch.equal(p2[clear], p[clear])
+    # through refine: the result of the grasp from below stays above the table
+    res = refine(hand, t, p, beta, prof, rd, pts, nrm, cfg, support_plane=plane)
+    off = refine(hand, t, p, beta, prof, rd, pts, nrm, cfg.replace(plane_lift=False),
+                 support_plane=plane)
+    assert float(plane_clearance(energy, res.translation, res.pose)[2]) < 0.005
+    assert float(res.max_penetration_m[2]) <= float(off.max_penetration_m[2]) + 1e-4
+
+
+def test_tilt_keeps_the_contacts_and_levels_the_forearm(hand, sphere, good):
+    """The rotation trial is rigid about the intended contacts' centroid and leaves the
+    forearm axis at most horizontal."""
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    cfg, plane, energy = table_energy(hand, sphere, good)
+    rows = torch.arange(t.shape[0])
+    t2, g2 = _tilt_forearm_up(energy, rows, t, p)
+    p2 = p.clone()
+    p2[:, 0] = g2
+    a0 = energy.forearm_axis(p)
+    a2 = energy.forearm_axis(p2)
+    assert bool((a2[:, 2] <= 1e-5).all()), a2
+    up = a0[:, 2] <= 0                                               # already level: unchanged
+    assert torch.allclose(a2[up], a0[up], atol=1e-5)
+    with torch.no_grad():
+        v0, v2 = hand(t, p, beta).vertices, hand(t2, p2, beta).vertices
+    k = hand.profile_vertex_ids.numel()
+    w = energy.w_contact[:, :, None]
+    w = torch.where(w.sum(1, keepdim=True) > 0, w, torch.ones_like(w))
+    c0 = (w * v0[:, hand.profile_vertex_ids]).sum(1) / w.sum(1)
+    c2 = (w * v2[:, hand.profile_vertex_ids]).sum(1) / w.sum(1)
+    assert k > 0 and torch.allclose(c0, c2, atol=1e-5)
+    d0 = torch.cdist(v0, v0)                                         # rigid: distances kept
+    assert float((torch.cdist(v2, v2) - d0).abs().max()) < 1e-4

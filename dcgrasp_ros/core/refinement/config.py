@@ -113,6 +113,18 @@ class RefinementConfig:
         that lowers L_opt (see the module docstring).""")
     max_push_m: float = setting(0.04, low=0.0, unit='m', description="""
         Largest translation of the ``depenetrate`` push-out (m).""")
+    plane_lift: bool = setting(True, description="""
+        With a support plane, before the push-out: starts whose hand or forearm capsule reach
+        below the plane are tried lifted along its normal, and rotated about their intended
+        contacts (forearm at most horizontal) and lifted, when that lowers L_opt (see
+        ``depenetrate``).""")
+    polish_iterations: int = setting(10, low=0, high=1000, unit='steps', description="""
+        After the loop, candidates whose full hand is still deeper than ``tau_col +
+        fail_margin_m`` in the object get this many more steps with the hand vertices that
+        are deeper than ``tau_col`` added to the loop's collision vertices (the loop checks only
+        ``num_collision_vertices`` of them: the rest went through thin parts unseen); 0: off.""")
+    polish_vertices: int = setting(128, low=1, high=1000, description="""
+        Most vertices the polish adds (the deepest of the union over those candidates).""")
     fail_margin_m: float = setting(1e-3, low=0.0, unit='m', description="""
         A result is ``failed`` when its max penetration exceeds tau_col + this margin.""")
     cpu_threads: int = setting(1, low=0, high=256, description="""

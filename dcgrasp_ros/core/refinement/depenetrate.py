@@ -8,6 +8,15 @@ handle or reaching into a hole); the trial with the lowest L_opt is kept if it i
 the start's (so a push that throws the hand away from its target profile is not taken).
 Everything else is left to the collision term. (No search for the distance that clears the
 object: on concave or thin-walled shapes such a rigid push-out threw grasps far away.)
+
+Starts below the support plane (:func:`lift_above_plane`, with a plane only; before the
+push-out): a candidate whose hand or forearm capsule reaches below the plane is tried (a) lifted
+along the plane normal until the hand and the capsule clear it and (b) first rotated rigidly
+about its intended contacts (the profile vertices with ``D_hat < contact_target_m``; all of
+them when none) so that the forearm axis no longer points down into the table (at most
+horizontal), then lifted; the trial with the lowest L_opt is kept if it is lower than the
+start's. Left to ``L_table`` alone, such a start was squeezed into the object (issue 13: with
+the table, full-surface Pen 1 cm 12.5 % against 1 % without it).
 """
 from __future__ import annotations
 
@@ -16,11 +25,16 @@ import math
 import torch
 from torch import Tensor
 
+from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from dcgrasp_ros.core.geometry import plane_distance
+from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance
 from dcgrasp_ros.core.hand.model import palm_normal
 from dcgrasp_ros.core.refinement.energy import GraspEnergy
 
-__all__ = ['push_out']
+__all__ = ['push_out', 'lift_above_plane', 'plane_clearance']
+
+_LIFT_MARGIN_M = 1e-3
+"""Clearance above the plane a lift aims at (beyond the capsule radius for the forearm)."""
 
 _PUSH_FRACTIONS = (0.5, 1.0, 1.5)
 """Trial push lengths, as multiples of the (depth + tau_col) of the deepest vertex."""
@@ -74,3 +88,77 @@ def _trial_translations(t_r: Tensor, directions, base: Tensor, max_push_m: float
             shift = torch.where(ok_d, (f * base).clamp(max=max_push_m), torch.zeros_like(base))
             trials.append(t_r + shift[:, None] * d)
     return torch.stack(trials)                                          # (n, R, 3)
+
+
+def plane_clearance(energy: GraspEnergy, translation: Tensor, pose: Tensor) -> Tensor:
+    """(B,) metres: how far the full hand mesh and the forearm capsule (``forearm_length_m``,
+    ``forearm_radius_m``) must rise along the plane normal to clear ``energy.plane`` (0 when
+    they clear it)."""
+    cfg = energy.cfg
+    out = energy.hand(translation, pose, energy.shape)
+    return (-hand_forearm_clearance(out.vertices, out.joints[:, 0], forearm_axis(out.joints),
+                                    energy.plane, cfg.forearm_length_m,
+                                    cfg.forearm_radius_m)).clamp_min(0.0)
+
+
+def lift_above_plane(energy: GraspEnergy, translation: Tensor, pose: Tensor,
+                     total0: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Requires ``energy`` with a plane, refreshed at ``(translation (B, 3), pose (B, 16,
+    3))``; ``total0 (B,)`` its L_opt there. -> (translation, pose, L_opt) (B, 3), (B, 16, 3),
+    (B,): the starts below the plane lifted or rotated and lifted where that lowers L_opt (see
+    the module docstring); the energy is left refreshed at none of them (refresh it)."""
+    with torch.no_grad():
+        need = plane_clearance(energy, translation, pose) > 0
+        if not bool(need.any()):
+            return translation, pose, total0
+        rows = torch.nonzero(need).reshape(-1)
+        t_r, p_r = translation[rows], pose[rows]
+        p_rot = p_r.clone()
+        t_rot, p_rot[:, 0] = _tilt_forearm_up(energy, rows, t_r, p_r)
+        n = energy.plane[:3]
+        trials_t, trials_p = [], []
+        for t, p in ((t_r, p_r), (t_rot, p_rot)):
+            lift = plane_clearance(energy.repeated(1, rows), t, p)
+            lift = torch.where(lift > 0, lift + _LIFT_MARGIN_M, lift)
+            trials_t.append(t + lift[:, None] * n)
+            trials_p.append(p)
+        trials_t.append(t_rot)
+        trials_p.append(p_rot)
+        k, R = len(trials_t), rows.numel()
+        trial = energy.repeated(k, rows)(torch.cat(trials_t), torch.cat(trials_p), refresh=True,
+                                         terms=False).view(k, R)
+        trial = torch.nan_to_num(trial, nan=math.inf, posinf=math.inf)
+        best, which = trial.min(0)
+        accept = best < total0[rows]
+        ar = torch.arange(R, device=translation.device)
+        pick_t = torch.stack(trials_t)[which, ar]
+        pick_p = torch.stack(trials_p)[which, ar]
+        out_t, out_p, out_l = translation.clone(), pose.clone(), total0.clone()
+        out_t[rows] = torch.where(accept[:, None], pick_t, t_r)
+        out_p[rows] = torch.where(accept[:, None, None], pick_p, p_r)
+        out_l[rows] = torch.where(accept, best, total0[rows])
+        return out_t, out_p, out_l
+
+
+def _tilt_forearm_up(energy: GraspEnergy, rows: Tensor, t: Tensor,
+                     p: Tensor) -> tuple[Tensor, Tensor]:
+    """The candidates ``rows`` (``t (R, 3)``, ``p (R, 16, 3)``) rotated rigidly about the
+    centroid of their intended contacts so that the forearm axis (wrist -> middle knuckle)
+    points at most horizontally, i.e. the forearm behind the wrist does not go down: ->
+    (translation (R, 3), global orientation (R, 3))."""
+    n = energy.plane[:3]
+    a = energy.forearm_axis(p, rows)                                     # (R, 3) unit
+    s = (a @ n).clamp(-1.0, 1.0)                                         # sin of the elevation
+    e1 = a - s[:, None] * n
+    e1 = e1 / e1.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    u = torch.linalg.cross(e1, n.expand_as(e1))                          # e1 -> n positive
+    angle = -torch.asin(s).clamp_min(0.0)                                # bring a down to e1
+    rot = axis_angle_to_matrix(u * angle[:, None])                       # (R, 3, 3)
+    verts, _, _ = energy.skin.repeated(1, rows)(t, p, normals=False)     # (R, Q, 3)
+    wc = energy.w_contact[rows]                                          # (R, k)
+    wc = torch.where(wc.sum(1, keepdim=True) > 0, wc, torch.ones_like(wc))
+    c = (wc[..., None] * verts[:, :wc.shape[1]]).sum(1) / wc.sum(1, keepdim=True)   # (R, 3)
+    j0 = energy.skin.j_rest[rows, 0]                                     # (R, 3) rest root
+    R0 = axis_angle_to_matrix(p[:, 0])
+    new_t = (rot @ (j0 + t - c)[..., None])[..., 0] + c - j0
+    return new_t, matrix_to_axis_angle(rot @ R0)

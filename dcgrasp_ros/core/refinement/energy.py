@@ -84,7 +84,7 @@ from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 
 __all__ = ['LOSS_NAMES', 'GraspEnergy', 'collision_vertex_ids', 'robust_signed_distance',
-           'penetration_depth', 'max_penetration']
+           'penetration_depth', 'max_penetration', 'vertex_depths']
 
 LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'table', 'hidden', 'contact', 'total')
 """Keys of the energy's terms (each a ``(B,)`` tensor, unweighted terms + weighted total)."""
@@ -160,7 +160,6 @@ def max_penetration(verts: Tensor, points: Tensor, normals: Tensor, nn: NearestN
     behind the observed surface count with their plausible depth ``min(t, T - t)`` instead
     (``ViewRays.hidden_depth``; they may lie outside the observed bounding box)."""
     out = torch.zeros(verts.shape[0], dtype=verts.dtype, device=verts.device)
-    inside = _in_box(verts, points)                                      # (B, S)
     unknown = None
     if view is not None:
         flat = verts.detach().reshape(-1, 3).cpu().double().numpy()
@@ -169,14 +168,24 @@ def max_penetration(verts: Tensor, points: Tensor, normals: Tensor, nn: NearestN
         depth = torch.as_tensor(view.hidden_depth(flat, margin_m).reshape(verts.shape[:2]),
                                 dtype=verts.dtype, device=verts.device)
         out = torch.where(unknown, depth, torch.zeros_like(depth)).amax(1)
-        inside &= ~unknown
+    return torch.maximum(out, vertex_depths(verts, points, normals, nn, k, unknown).amax(1))
+
+
+def vertex_depths(verts: Tensor, points: Tensor, normals: Tensor, nn: NearestNeighbours, k: int,
+                  skip: Tensor | None = None) -> Tensor:
+    """Depth inside the object (robust sign, :func:`robust_signed_distance`) of every vertex
+    ``verts (B, S, 3)`` inside the bounding box of ``points`` and not in ``skip (B, S)``
+    (0 elsewhere): -> (B, S) metres, no grad."""
+    inside = _in_box(verts, points)                                      # (B, S)
+    if skip is not None:
+        inside &= ~skip
+    depth = torch.zeros(verts.shape[:2], dtype=verts.dtype, device=verts.device)
     if not bool(inside.any()):
-        return out
+        return depth
     b, s = torch.nonzero(inside, as_tuple=True)
-    q = verts[b, s][None]                                                # (1, n, 3)
-    sd = robust_signed_distance(q, points, normals, k, nn)[0]            # (n,)
-    depth = (-sd).clamp_min(0.0)
-    return out.scatter_reduce(0, b, depth, reduce='amax', include_self=True)
+    sd = robust_signed_distance(verts[b, s][None], points, normals, k, nn)[0]   # (n,)
+    depth[b, s] = (-sd).clamp_min(0.0)
+    return depth
 
 
 def _in_box(verts: Tensor, points: Tensor) -> Tensor:
@@ -342,14 +351,20 @@ class GraspEnergy:
     def _table_term(self, verts: Tensor, root: Tensor, pose: Tensor) -> Tensor:
         """L_table (B,) m^2: loop vertices and forearm capsule below the support plane."""
         n, d = self.plane[:3], self.plane[3]
-        rest = self.skin.j_rest[:, 4] - self.skin.j_rest[:, 0]       # (B, 3) rest forearm axis
-        rest = rest / rest.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        axis = (axis_angle_to_matrix(pose[:, 0]) @ rest[..., None])[..., 0]   # (B, 3) posed
+        axis = self.forearm_axis(pose)                                # (B, 3) posed
         hand = (-(verts @ n + d)).clamp_min(0.0) ** 2                # (B, Q)
         r = self.cfg.forearm_radius_m
         ends = torch.stack([root, root - self.cfg.forearm_length_m * axis], 1)  # (B, 2, 3)
         arm = (r - (ends @ n + d)).clamp_min(0.0) ** 2                # (B, 2)
         return hand.sum(1) + arm.sum(1)
+
+    def forearm_axis(self, pose: Tensor, rows: Tensor | None = None) -> Tensor:
+        """(B, 3) unit forearm axis of the posed candidates (``rows`` of them: ``pose`` holds
+        only those): the rest wrist -> middle knuckle direction under the global rotation."""
+        j = self.skin.j_rest if rows is None else self.skin.j_rest[rows]
+        rest = j[:, 4] - j[:, 0]                                      # (B, 3) rest forearm axis
+        rest = rest / rest.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        return (axis_angle_to_matrix(pose[:, 0]) @ rest[..., None])[..., 0]
 
     def _hidden_root(self, root: Tensor, r_opt: Tensor) -> Tensor:
         """The wrist's distance (B,) to the plausible object: the nearest of the observed and

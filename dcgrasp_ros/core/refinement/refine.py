@@ -34,7 +34,7 @@ from dcgrasp_ros.core.common.progress import ProgressFn, notify
 from dcgrasp_ros.core.geometry import farthest_point_indices
 from dcgrasp_ros.core.geometry.visibility import ViewRays
 from dcgrasp_ros.core.refinement.config import RefinementConfig
-from dcgrasp_ros.core.refinement.depenetrate import push_out
+from dcgrasp_ros.core.refinement.depenetrate import lift_above_plane, push_out
 from dcgrasp_ros.core.refinement.energy import (
     LOSS_NAMES,
     GraspEnergy,
@@ -42,6 +42,7 @@ from dcgrasp_ros.core.refinement.energy import (
     max_penetration,
     penetration_depth,
     robust_signed_distance,
+    vertex_depths,
 )
 from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 from dcgrasp_ros.core.refinement.optim import (
@@ -157,18 +158,31 @@ def _refine(hand, prob: _Problem, cfg: RefinementConfig, generator,
     with torch.no_grad():
         initial = energy(prob.translation, prob.pose, refresh=True)
         initial = {n: initial[n].detach().clone() for n in LOSS_NAMES}
-        start = prob.translation
+        start_t, start_p, total = prob.translation, prob.pose, initial['total']
+        if plane is not None and cfg.plane_lift and cfg.iterations > 0:
+            start_t, start_p, total = lift_above_plane(energy, start_t, start_p, total)
+            energy(start_t, start_p, refresh=True, terms=False)     # push_out needs it there
         if cfg.depenetrate and cfg.iterations > 0:
-            start = push_out(energy, prob.translation, prob.pose, initial['total'])
+            start_t = push_out(energy, start_t, start_p, total)
     project = JointLimitProjection(hand, hand.dtype) if cfg.project_limits else (lambda x: x)
-    x = project(pack(start, prob.pose))                               # (B, 51) packed
-    optimiser = GroupAdam(x, parameter_groups(cfg), cfg.momentum, cfg.iterations,
-                          cfg.final_lr_fraction)
     stop = EarlyStopping(initial['total'], pack(prob.translation, prob.pose), cfg)
+    it = _loop(energy, project(pack(start_t, start_p)), stop, project, cfg, cfg.iterations,
+               progress)
+    full_nn = NearestNeighbours(prob.points)
+    it += _polish(hand, energy, prob, cfg, stop, project, full_nn)
+    return _result(hand, energy, prob, cfg, stop, initial, it, view, full_nn)
+
+
+def _loop(energy: GraspEnergy, x: Tensor, stop: EarlyStopping, project, cfg: RefinementConfig,
+          iterations: int, progress: ProgressFn | None = None) -> int:
+    """Minimise the energy's L_opt from the packed ``x (B, 51)`` for at most ``iterations``
+    steps, recording the iterates in ``stop``. -> the last step index."""
+    optimiser = GroupAdam(x, parameter_groups(cfg), cfg.momentum, iterations,
+                          cfg.final_lr_fraction)
     it = 0
-    for it in range(cfg.iterations + 1):
-        notify(progress, 'refinement', it / max(1, cfg.iterations))
-        last = it == cfg.iterations
+    for it in range(iterations + 1):
+        notify(progress, 'refinement', it / max(1, iterations))
+        last = it == iterations
         loss, grad = _objective(energy, x, refresh=it % cfg.nn_refresh == 0, gradient=not last)
         with torch.no_grad():
             stop.update(it, loss, x)
@@ -176,7 +190,40 @@ def _refine(hand, prob: _Problem, cfg: RefinementConfig, generator,
                 break
             x = project(optimiser.step(x, grad, loss, it, stop.active))
             x = stop.restore_non_finite(x, loss)
-    return _result(hand, energy, prob, cfg, stop, initial, it, view)
+    return it
+
+
+def _polish(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
+            stop: EarlyStopping, project, full_nn: NearestNeighbours) -> int:
+    """``polish_iterations`` more steps for the candidates whose best iterate's full hand is
+    deeper than ``tau_col + fail_margin_m`` in the full cloud, with their vertices deeper
+    than ``tau_col`` (at most ``polish_vertices``, the deepest) added to the loop's collision
+    vertices; their best iterates in ``stop`` are replaced. -> the steps run."""
+    if cfg.polish_iterations <= 0 or energy.view is not None:
+        return 0
+    with torch.no_grad():
+        best_t, best_p = unpack(stop.best_x)
+        verts = hand(best_t, best_p, prob.shape).vertices                  # (B, S, 3)
+        depth = vertex_depths(verts, prob.points, prob.normals, full_nn, cfg.sign_neighbours)
+        rows = torch.nonzero(depth.amax(1) > cfg.tau_col + cfg.fail_margin_m).reshape(-1)
+        if rows.numel() == 0:
+            return 0
+        worst = depth[rows].amax(0)                                        # (S,) over rows
+        worst[energy.ids] = 0.0                                            # already checked
+        extra = torch.nonzero(worst > cfg.tau_col).reshape(-1)
+        extra = extra[worst[extra].argsort(descending=True)[:cfg.polish_vertices]]
+        if extra.numel() == 0:
+            return 0
+        ids = torch.cat([energy.ids, extra.sort().values])
+        sub = GraspEnergy(hand, prob.shape[rows], prob.target_profile[rows],
+                          prob.target_root[rows], prob.pose[rows], energy.points,
+                          energy.normals, cfg, ids, energy.plane, energy.view)
+        x0 = stop.best_x[rows]
+        total0 = sub(*unpack(x0), refresh=True, terms=False)
+    sub_stop = EarlyStopping(total0, x0, cfg)
+    steps = _loop(sub, x0, sub_stop, project, cfg, cfg.polish_iterations)
+    stop.best_x = stop.best_x.index_copy(0, rows, sub_stop.best_x)
+    return steps
 
 
 def _problem(hand, translation, pose, shape, target_profile, target_root_distance, points,
@@ -244,7 +291,8 @@ def _objective(energy: GraspEnergy, x: Tensor, refresh: bool,
 
 def _result(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
             stop: EarlyStopping, initial: dict, iterations: int,
-            view: ViewRays | None = None) -> RefinementResult:
+            view: ViewRays | None = None,
+            full_nn: NearestNeighbours | None = None) -> RefinementResult:
     """The final measurement with fresh correspondences (never worse than the caller's
     candidate) and the penetration of the full hand into the full cloud."""
     best_t, best_p = unpack(stop.best_x)
@@ -259,7 +307,8 @@ def _result(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
         losses = {n: final[n].detach() for n in LOSS_NAMES}
         verts = hand(torch.cat([best_t, prob.translation]), torch.cat([best_p, prob.pose]),
                      torch.cat([prob.shape, prob.shape])).vertices    # (2B, S, 3) full mesh
-        pen = max_penetration(verts, prob.points, prob.normals, NearestNeighbours(prob.points),
+        full_nn = NearestNeighbours(prob.points) if full_nn is None else full_nn
+        pen = max_penetration(verts, prob.points, prob.normals, full_nn,
                               cfg.sign_neighbours, view, cfg.hidden_margin_m)
         max_pen, initial_pen = pen[:B], pen[B:]
         failed = (max_pen > cfg.tau_col + cfg.fail_margin_m) | ~torch.isfinite(losses['total'])
