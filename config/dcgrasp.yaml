@@ -100,9 +100,10 @@ dcgrasp:
     # m.
     min_table_clearance_m: -0.005
     # Robot hand the human grasps are retargeted to and refined for against the object: 'none'
-    # (default), 'allegro_right', 'fourier_right', a retargeting spec .json, or a .urdf with
-    # its spec '<name>.retarget.json' beside it (core.robot.spec). [read-only] Accepted: a
-    # non-empty path string.
+    # (default), 'allegro_right', 'fourier_right', 'allegro_left' (left requests), a
+    # retargeting spec .json, or a .urdf with its spec '<name>.retarget.json' beside it
+    # (core.robot.spec). A robot hand serves only requests of its own hand_side. [read-only]
+    # Accepted: a non-empty path string.
     robot_hand: 'none'
     # --- Nested configs (e.g. core.refinement.RefinementConfig, paper Sec. 3.3)
     refinement:

@@ -163,8 +163,8 @@ class GraspNode(Node):
         return None
 
     def request_problem(self, request) -> str | None:
-        """Why this node cannot serve a valid request, or None: a left hand while a robot hand
-        is configured (``core.pipeline.handedness.check_robot_hand``)."""
+        """Why this node cannot serve a valid request, or None: a hand side its robot hand does
+        not serve (``core.pipeline.handedness.check_robot_hand``)."""
         from dcgrasp_ros.core.pipeline.handedness import check_robot_hand
         try:
             check_robot_hand(self.settings.robot_hand, getattr(request, 'hand_side', 'right'))

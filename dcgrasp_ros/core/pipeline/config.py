@@ -158,8 +158,9 @@ class PipelineConfig:
         high above the plane (table_clearance), when any does.""")
     robot_hand: str = setting('none', kind='path', description="""
         Robot hand the human grasps are retargeted to and refined for against the object:
-        'none' (default), 'allegro_right', 'fourier_right', a retargeting spec .json, or a
-        .urdf with its spec '<name>.retarget.json' beside it (core.robot.spec).""")
+        'none' (default), 'allegro_right', 'fourier_right', 'allegro_left' (left requests), a
+        retargeting spec .json, or a .urdf with its spec '<name>.retarget.json' beside it
+        (core.robot.spec). A robot hand serves only requests of its own hand_side.""")
 
     def __post_init__(self):
         validate(self)
