@@ -158,6 +158,19 @@ def test_capsule_distance_matches_direct_form():
     assert torch.isfinite(p.grad).all()
 
 
+def test_report_keeps_its_hand_written_tail_and_names_its_own_directories(built, tmp_path):
+    from dcgrasp_ros.core.evaluation.corpus_report import KEEP_MARKER, write_report
+    out, man, c = built
+    md = tmp_path / 'README.md'
+    md.write_text(f'# old generated text\n\n{KEEP_MARKER}\n\n## Notes by hand\nkept.\n')
+    text = write_report(out, tmp_path, gallery_size=1, sim_subset=0).read_text()
+    assert 'old generated text' not in text
+    assert text.rstrip().endswith('## Notes by hand\nkept.')
+    assert text.count(KEEP_MARKER) == 1
+    assert f'--out {out} ' in text and f'--report {tmp_path}`' in text
+    assert write_report(out, tmp_path, gallery_size=1, sim_subset=0).read_text() == text
+
+
 def test_report_has_acceptance_distributions_gallery_and_simulation(built, tmp_path):
     from dcgrasp_ros.core.evaluation.corpus_report import write_report
     out, man, c = built

@@ -45,13 +45,13 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
         _gallery(c, hand, object_mesh, picks, rd / 'gallery.png')
     # simulation: a random subset, the object free under gravity against the static hand
     sim = simulate_subset(c, hand, object_mesh, min(int(sim_subset), n), rng)
-    lines = (_overview_lines(man, corpus_dir) + _acceptance_lines(man) + _distribution_lines(c)
+    lines = (_overview_lines(man, corpus_dir, report_dir) + _acceptance_lines(man) + _distribution_lines(c)
              + _simulation_lines(sim))
     lines += ['', '![histograms](histograms.png)', '',
               '## Gallery (random accepted grasps, round-robin over object families)', '',
               '![gallery](gallery.png)', '']
     md = rd / 'README.md'
-    md.write_text('\n'.join(lines))
+    md.write_text('\n'.join(lines) + _kept_section(md))
     (rd / 'manifest_summary.json').write_text(json.dumps(
         {k: man[k] for k in SUMMARY_KEYS} | {'simulation': sim}, indent=1))
     return md
@@ -182,22 +182,37 @@ def simulate_subset(c: CorpusArrays, hand, object_mesh, count: int, rng) -> dict
 # ---------------------------------------------------------------------------------------
 # Markdown
 # ---------------------------------------------------------------------------------------
-def _overview_lines(man: dict, corpus_dir) -> list[str]:
+KEEP_MARKER = '<!-- hand-written below: kept when the report is regenerated -->'
+"""A line in an existing report README; it and what follows survive :func:`write_report`."""
+
+
+def _kept_section(md: Path) -> str:
+    """The hand-written tail of an existing report (from :data:`KEEP_MARKER` on), or ''."""
+    text = md.read_text() if md.exists() else ''
+    i = text.find(KEEP_MARKER)
+    return '' if i < 0 else '\n\n' + text[i:]
+
+
+def _overview_lines(man: dict, corpus_dir, report_dir) -> list[str]:
+    stable = ('weak_wrench' in man.get('rejections', {})) * (
+        ', force closure (Ferrari-Canny epsilon >= 0 from the contacts; rejections `weak_wrench`)')
     return ['# Training corpus report', '',
             f'Corpus `{corpus_dir}`: format v{man["format_version"]}, preset '
             f'`{man["preset"]["name"]}`, seed {man["seed"]}, hand `{man["hand_id"]}`, '
             f'k = {man["k"]}.', '',
             f'- grasps: **{man["num_samples"]}** on **{man["num_objects"]}** objects '
             f'({man["shards_done"]}/{man["num_shards"]} shards, complete: {man["complete"]})',
+            f'- grasp types: {", ".join(man["acceptance_per_type"])}',
             f'- candidates optimised: {man["attempts"]}, acceptance '
             f'**{man["acceptance_rate"]}**',
             f'- build time: {man["build_time_s"]} s, {man["accepted_per_s"]} accepted grasps/s',
-            f'- rebuild (the corpus itself is not committed): `dcgrasp corpus --out data/corpus '
+            f'- rebuild (the corpus itself is not committed): `dcgrasp corpus --out {corpus_dir} '
             f'--preset {man["preset"]["name"]} --seed {man["seed"]} --workers 2 '
-            f'--report docs/corpus`',
+            f'--report {report_dir}`',
             '- filter: metrics max penetration <= 4 mm (object cloud + object points inside '
             'the hand), grid-SDF penetration <= 3 mm, enough contact groups within 5 mm, '
-            'joint limits, mean contact normal |n|^2 <= 0.3 for wrap/pinch/tripod/lateral']
+            'joint limits, mean contact normal |n|^2 <= 0.3 for wrap/pinch/tripod/lateral'
+            + stable]
 
 
 def _acceptance_lines(man: dict) -> list[str]:
