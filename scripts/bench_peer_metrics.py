@@ -76,6 +76,10 @@ def main(argv=None) -> int:
     p.add_argument('--scales', type=float, nargs='+', default=[1.0])
     p.add_argument('--samples', type=int, default=16, help='samples per object and scale')
     p.add_argument('--no-baseline', action='store_true', help='leave out the Baseline rows')
+    p.add_argument('--checkpoint', default=None,
+                   help='diffusion checkpoint directory (default: the shipped weights)')
+    p.add_argument('--baseline-checkpoint', default=None,
+                   help='pose-only baseline checkpoint (default: the shipped weights)')
     p.add_argument('--summary', default=None, help='small JSON of the results (docs/benchmark/...)')
     p.add_argument('--benchmarks-md', default=None, help='BENCHMARKS.md: rewrite its region "peers"')
     p.add_argument('--report-only', default=None, metavar='JSON', help='only regenerate from this JSON')
@@ -84,7 +88,9 @@ def main(argv=None) -> int:
         report(Path(args.report_only), args.benchmarks_md, args.summary)
         return 0
     cfg, with_baseline = peer_config(args.scales, args.samples, not args.no_baseline)
-    runner = BenchmarkRunner(cfg, out_dir=args.out, progress=False,
+    runner = BenchmarkRunner(cfg, checkpoint=args.checkpoint,
+                             baseline_checkpoint=args.baseline_checkpoint, out_dir=args.out,
+                             progress=False,
                              command_line='python scripts/bench_peer_metrics.py '
                              + ' '.join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])),
                              samples_explicit=True)
