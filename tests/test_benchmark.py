@@ -3,6 +3,7 @@ and consistent (every table, row and column, std present, numbers finite, paper 
 ours), and BENCHMARKS.md regions written by others survive regeneration."""
 from dataclasses import replace
 import json
+import re
 import math
 from pathlib import Path
 
@@ -299,6 +300,8 @@ def test_readme_and_model_card_numbers_are_generated(tmp_path):
     # a number typed by hand is caught
     edited = tmp_path / 'README.md'
     readme = (repo / 'README.md').read_text()
-    assert '560 / 632 ms' in readme
-    edited.write_text(readme.replace('560 / 632 ms', '600 / 632 ms'))
+    typed = re.search(r'(\d+) / (\d+) ms', mcm.region_body(readme, 'benchmark-speed'))
+    assert typed is not None
+    edited.write_text(readme.replace(typed.group(0),
+                                     f'{int(typed.group(1)) + 40} / {typed.group(2)} ms'))
     assert mcm.main([str(summary), '--check', '--readme', str(edited)]) == 1

@@ -52,7 +52,7 @@ def test_prose_regions_exist_and_match_their_sources(mcm):
     (README, 'acceptance 49 %', 'acceptance 50 %'),
     (README, '7 MB each', '8 MB each'),
     (README, '(57k grasps on 900', '(58k grasps on 900'),
-    (README, '25 % of 16 grasps at 70 %', '20 % of 16 grasps at 70 %'),
+    (README, '19 % of 16 grasps at 70 %', '20 % of 16 grasps at 70 %'),
     (MODEL_CARD, '| 1.85 M |', '| 1.9 M |'),
     (MODEL_CARD, '4579 × 256', '4600 × 256'),
     (MODEL_CARD, '0.471 / 0.446', '0.47 / 0.44'),
@@ -117,12 +117,13 @@ def _with_pen(summary: dict, pen_by_scale: dict) -> dict:
 def test_torus_sentence_follows_the_cells(mcm):
     sentence = mcm.readme_torus_limits
     committed = sentence(_summary())
-    assert '(Pen 1 cm 25 % of 16 grasps at 70 % torus scale, 0 % at 80-120 %)' in committed
-    two = sentence(_with_pen(_summary(), {0.8: 6.25}))
-    assert '(Pen 1 cm 25 % of 16 grasps at 70 %, 6 % of 16 grasps at 80 % torus scale, 0 % at 90-120 %)' in two
-    gap = sentence(_with_pen(_summary(), {1.0: 12.5}))
+    assert ('(Pen 1 cm 19 % of 16 grasps at 70 %, 6 % of 16 grasps at 80 % torus scale, '
+            '0 % at 90-120 %)') in committed
+    one = sentence(_with_pen(_summary(), {0.8: 0.0}))
+    assert '(Pen 1 cm 19 % of 16 grasps at 70 % torus scale, 0 % at 80-120 %)' in one
+    gap = sentence(_with_pen(_summary(), {0.8: 0.0, 1.0: 12.5}))
     assert '0 % at 80, 90, 110, 120 %' in gap
-    clean = sentence(_with_pen(_summary(), {0.7: 0.0}))
+    clean = sentence(_with_pen(_summary(), {0.7: 0.0, 0.8: 0.0}))
     assert '(Pen 1 cm 0 % at every torus scale, 70-120 %)' in clean
 
 

@@ -321,7 +321,8 @@ def _speed_intro(result: dict) -> List[str]:
     dev = sp.get('device', mach.get('device', 'cpu'))
     gpu = f', GPU {mach.get("cuda_device")} ({mach.get("cuda_memory_gib")} GiB)' if mach.get('cuda_device') else ''
     L = ['## Speed: pipeline latency, scaling and memory', '',
-         f'Measured by `{result.get("command_line", "dcgrasp benchmark")}` on {result.get("created", "?")}: '
+         f'Measured by `{sp.get("command_line") or result.get("command_line", "dcgrasp benchmark")}` on '
+         f'{sp.get("created") or result.get("created", "?")}: '
          f'{mach.get("cpu_model", "?")}, {mach.get("logical_cpus", "?")} logical CPUs '
          f'({mach.get("usable_cpus", "?")} usable, torch {mach.get("torch", "?")} with '
          f'{mach.get("torch_threads", "?")} threads), device **{dev}**{gpu}, load average at start '

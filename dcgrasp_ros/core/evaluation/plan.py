@@ -139,7 +139,7 @@ class SpeedConfig:
     num_samples: Tuple[int, ...] = (1, 8, 32)
     cloud_sizes: Tuple[int, ...] = (1_000, 10_000, 100_000, 1_000_000)
     ddim_steps: Tuple[int, ...] = (10, 25, 50, 100)
-    repeats: int = 3
+    repeats: int = 7              # medians of 3 moved by 40 % on this shared 2-core CPU
     repeats_large: int = 2        # for clouds of >= 100k points
     reference_samples: int = 8    # N of the cloud-size and DDIM-step measurements
     object_name: str = 'mug'
