@@ -209,15 +209,21 @@ def test_a_left_request_with_a_robot_hand_is_refused_by_name(robot):
 
 # ------------------------------------------------------------------ the real robot stage
 
-@pytest.fixture(scope='module')
-def real_robot(ros):
-    """A node whose own pipeline retargets to the shipped Allegro hand (core robot stage)."""
-    node, topics = _node(ros, '/allegro', [Parameter('robot_hand', value='allegro_right'),
-                                           Parameter('checkpoint', value='none')])
-    sinks = _robot_sinks(ros, '/allegro')
+def _robot_node(ros, ns: str, robot_hand: str):
+    """A node under ``ns`` whose own pipeline retargets to ``robot_hand`` (the core robot
+    stage; the refinement-only path), with sinks on its robot topics."""
+    node, topics = _node(ros, ns, [Parameter('robot_hand', value=robot_hand),
+                                   Parameter('checkpoint', value='none')])
+    sinks = _robot_sinks(ros, ns)
     topics.wait_connected(node)
     assert ros.spin_until(lambda: node.out.robot_marker_pub.get_subscription_count() >= 1, 10.0)
     return node, topics, sinks
+
+
+@pytest.fixture(scope='module')
+def real_robot(ros):
+    """A node whose own pipeline retargets to the shipped Allegro hand (core robot stage)."""
+    return _robot_node(ros, '/allegro', 'allegro_right')
 
 
 def test_the_robot_stage_end_to_end_on_topics_json_and_action(real_robot):
@@ -270,12 +276,7 @@ def test_the_robot_stage_end_to_end_on_topics_json_and_action(real_robot):
 @pytest.fixture(scope='module')
 def left_robot(ros):
     """A node whose own pipeline retargets left grasps to the shipped left Allegro hand."""
-    node, topics = _node(ros, '/allegro_left', [Parameter('robot_hand', value='allegro_left'),
-                                                Parameter('checkpoint', value='none')])
-    sinks = _robot_sinks(ros, '/allegro_left')
-    topics.wait_connected(node)
-    assert ros.spin_until(lambda: node.out.robot_marker_pub.get_subscription_count() >= 1, 10.0)
-    return node, topics, sinks
+    return _robot_node(ros, '/allegro_left', 'allegro_left')
 
 
 def test_a_left_robot_hand_serves_left_requests_and_goals(left_robot):
