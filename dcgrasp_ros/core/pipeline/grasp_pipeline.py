@@ -278,10 +278,10 @@ class GraspPipeline:
         (``handedness.check_robot_hand``). ``_mirrored_left``: the mirrored request of a left
         one (``handedness.generate_left``; its robot stage runs on the left grasps)."""
         if isinstance(request, GraspRequest) and not _mirrored_left:
-            handedness.check_robot_hand(self.config.robot_hand, request.hand_side)
-            if request.hand_side == 'left':
+            if request.hand_side == 'left':           # generate_left checks the robot hand's side
                 return handedness.generate_left(self, points, normals, request, progress=progress,
                                                 _refine_iterations=_refine_iterations)
+            handedness.check_robot_hand(self.config.robot_hand, request.hand_side)
         threads = torch.get_num_threads()
         n = self.config.cpu_threads
         limit = n > 0 and self.device.type == 'cpu' and n != threads
