@@ -306,3 +306,35 @@ def test_cli_train_end_to_end(tmp_path, monkeypatch, capsys):
     assert cli.main(argv[:8] + ['5'] + argv[9:] + ['--resume', '--baseline']) == 2   # other model config
     assert cli.main(argv[:8] + ['5'] + argv[9:] + ['--resume']) == 0
     assert load_checkpoint(tmp_path / 'run' / 'final').training_summary['steps'] == 5
+
+
+# ------------------------------------------------------------------------------------------
+# Warm start (TrainConfig.init_from): a retrain on a new corpus starting from shipped weights
+# ------------------------------------------------------------------------------------------
+def test_warm_start_keeps_the_checkpoint_weights_and_normalisation(tiny_checkpoint, tmp_path):
+    from dcgrasp_ros.core.training.trainer import Trainer
+    ck_dir, _ = tiny_checkpoint
+    ref = load_checkpoint(ck_dir)
+    other = synthetic_corpus(24, num_objects=6, seed=7)          # another corpus, other statistics
+    cfg = preset_config('tiny', steps=2, batch_size=8, log_every=1, checkpoint_every=100, init_from=str(ck_dir))
+    t = Trainer(cfg, other, tmp_path / 'warm', resume=False, progress=False, rank=0, world=1,
+                device=torch.device('cpu'))
+    state = ref.model.state_dict()
+    assert all(torch.equal(state[k], v) for k, v in t.ema.state_dict().items())
+    assert torch.equal(t.norm.target_mean, ref.target_mean) and torch.equal(t.norm.target_std, ref.target_std)
+    assert t.model_cfg.rest_vertex_ids == ref.model_config.rest_vertex_ids
+    res = train(cfg, other, tmp_path / 'warm2', resume=False, progress=False)
+    moved = load_checkpoint(res.checkpoint).model.state_dict()
+    assert any(not torch.equal(state[k], moved[k]) for k in state)    # it trained from there
+    cold = Trainer(preset_config('tiny', steps=2, batch_size=8), other, tmp_path / 'cold', resume=False,
+                   progress=False, rank=0, world=1, device=torch.device('cpu'))
+    assert not torch.equal(cold.norm.target_mean, ref.target_mean)
+
+
+def test_warm_start_refuses_another_model_size(tiny_checkpoint, tmp_path):
+    from dataclasses import replace
+    ck_dir, corpus = tiny_checkpoint
+    base = preset_config('tiny', steps=2, batch_size=8, init_from=str(ck_dir))
+    cfg = replace(base, model=replace(base.model, width=base.model.width * 2))
+    with pytest.raises(ValueError, match='init_from.*width'):
+        train(cfg, corpus, tmp_path / 'bad', resume=False, progress=False)

@@ -50,6 +50,8 @@ class TrainConfig:
     hand_model: str = 'builtin'        # load_hand_model source (rest vertices from shape)
     view_share: float = 0.0            # share of samples read through one of their object's
                                        # single-view codes (corpus v2 views; issue 13)
+    init_from: str = ''                # a checkpoint directory: start from its EMA weights and keep its
+                                       # normalisation (a warm start; same model config, hand and BPS)
 
     def __post_init__(self):
         for n in ('steps', 'batch_size', 'checkpoint_every', 'log_every', 'val_max_samples'):

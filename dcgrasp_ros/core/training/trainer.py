@@ -163,13 +163,23 @@ class Trainer:
             out_dir.mkdir(parents=True, exist_ok=True)
         self.corpus = _load_corpus(corpus)
         model_cfg = replace(config.model, p_drop_shape=config.p_drop_shape, p_drop_pose=config.p_drop_pose)
+        if config.init_from:           # a warm start keeps the checkpoint's rest-vertex subset
+            from dcgrasp_ros.core.diffusion.checkpoint import read_checkpoint_config
+            ids = read_checkpoint_config(config.init_from)['model'].get('rest_vertex_ids')
+            model_cfg = replace(model_cfg, rest_vertex_ids=None if ids is None else tuple(ids))
         arrays, self.model_cfg = prepare_arrays(self.corpus, model_cfg, hand_model=config.hand_model,
                                                 cache_dir=out_dir / 'cache' if self.is_main else None)
         self.train_idx, self.val_idx = split_by_object(arrays.object_id, config.val_fraction, config.seed)
         state = self._load_state(resume)
-        norm = (Normalization(state['target_mean'], state['target_std'], state['cond_stats'])
-                if state is not None else compute_normalization(arrays, self.train_idx))
-        self._build_model(norm, state)
+        init = _warm_start(config.init_from, self.model_cfg, arrays.hand_model_id, self.corpus) \
+            if state is None and config.init_from else None
+        if state is not None:
+            norm = Normalization(state['target_mean'], state['target_std'], state['cond_stats'])
+        elif init is not None:
+            norm = init[1]
+        else:
+            norm = compute_normalization(arrays, self.train_idx)
+        self._build_model(norm, state, None if init is None else init[0])
         self.arrays = arrays.to(device)
         self.norm = norm.to(device)
         self.schedule = NoiseSchedule(config.schedule)
@@ -197,12 +207,15 @@ class Trainer:
                              f'--out or resume=False (saved {saved_cfg}, now {self.model_cfg})')
         return state
 
-    def _build_model(self, norm: Normalization, state: dict | None) -> None:
-        """Model (seeded init), EMA copy, AdamW; restored from ``state`` when resuming; DDP wrap."""
+    def _build_model(self, norm: Normalization, state: dict | None, init_weights: dict | None = None) -> None:
+        """Model (seeded init, or ``init_weights`` of a warm start), EMA copy, AdamW; restored
+        from ``state`` when resuming; DDP wrap."""
         config = self.config
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             model = Denoiser(self.model_cfg)
+        if init_weights is not None:
+            model.load_state_dict(init_weights, strict=True)
         model.set_condition_stats(**norm.cond)
         model.to(self.device).train()
         self.model = model
@@ -404,6 +417,27 @@ class Trainer:
                            train_loss=self.last_train_loss, val=self.val, wall_s=wall,
                            steps_per_s=ran / wall if wall > 0 else 0.0, world_size=self.world,
                            num_parameters=self.n_params)
+
+
+def _warm_start(path: str, model_cfg: DenoiserConfig, hand_model_id: str, corpus) -> tuple[dict, Normalization]:
+    """(weights, normalisation) of the checkpoint ``path`` a run starts from (``init_from``).
+    Its model config, hand model and BPS basis must be this run's; its normalisation is kept, so
+    the weights keep their meaning on the new corpus."""
+    from dcgrasp_ros.core.diffusion.checkpoint import load_checkpoint
+    ckpt = load_checkpoint(path, expected_hand_id=hand_model_id)
+    ignore = ('p_drop_shape', 'p_drop_pose')
+    saved = {k: v for k, v in ckpt.model_config.to_dict().items() if k not in ignore}
+    now = {k: v for k, v in model_cfg.to_dict().items() if k not in ignore}
+    if saved != now:
+        diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+        raise ValueError(f'TrainConfig.init_from={path}: its model config differs from this run\'s in {diff}')
+    params = corpus_bps_params(corpus)
+    if params and {k: ckpt.bps_params.get(k) for k in params} != dict(params):
+        raise ValueError(f'TrainConfig.init_from={path}: BPS {ckpt.bps_params} differs from the corpus\'s {params}')
+    state = ckpt.model.state_dict()
+    cond = {name: state[name].clone() for name in ('bps_mean', 'bps_std', 'rest_mean', 'rest_std',
+                                                    'root_distance_mean', 'root_distance_std')}
+    return state, Normalization(ckpt.target_mean.cpu(), ckpt.target_std.cpu(), cond)
 
 
 def _load_corpus(corpus_dir):
