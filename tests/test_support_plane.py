@@ -188,3 +188,28 @@ def test_the_result_json_has_the_scene(pipeline):
     assert plain['viewpoint'] is None and plain['support_plane'] is None
     assert plain['support_plane_mode'] == 'none' and plain['warnings'] == []
     assert plain['grasps'][0]['table_clearance'] is None
+
+
+def test_root_distance_warning_when_the_best_grasp_gave_up_the_requested_distance():
+    from types import SimpleNamespace
+    from dcgrasp_ros.core.pipeline.grasp_pipeline import ROOT_DISTANCE_WARNING_M, root_distance_warning
+    q = lambda r: SimpleNamespace(root_distance_m=r)                               # noqa: E731
+    assert root_distance_warning(q(0.08 + 0.5 * ROOT_DISTANCE_WARNING_M), 0.08) is None
+    assert root_distance_warning(q(float('nan')), 0.08) is None
+    far = root_distance_warning(q(0.145), 0.061)
+    assert far.startswith('root_distance_not_kept:') and '0.145' in far and '0.061' in far
+    assert root_distance_warning(q(0.03), 0.061).startswith('root_distance_not_kept')
+
+
+def test_a_flat_object_grasped_from_above_reports_the_lost_root_distance(pipeline):
+    """A 6 mm slab lying on the table, a top-down request 3 cm above it: the fingers cannot
+    reach that close without going through the table, and the result says so."""
+    rng = np.random.default_rng(9)
+    pts = np.c_[rng.uniform(-0.07, 0.07, 1500), rng.uniform(-0.035, 0.035, 1500), rng.uniform(0, 0.006, 1500)]
+    pts[:, 2] = np.where(rng.random(1500) < 0.5, 0.006, pts[:, 2])
+    res = pipeline.generate(pts, None, GraspRequest(direction=(0.0, 0.0, -1.0), root_distance=0.03,
+                                                    num_samples=2, seed=1, support_plane=Z_UP.tolist(),
+                                                    viewpoint=(0.0, 0.0, 0.5)))
+    r = res.metrics[res.best_index].root_distance_m
+    assert abs(r - 0.03) > 0.02                      # today the hand is lifted to ~15 cm (a limit)
+    assert [w.split(':')[0] for w in res.warnings] == ['root_distance_not_kept']

@@ -200,6 +200,24 @@ class GraspResult:
     the object through the table (``<code>: <text>`` strings)."""
 
 
+ROOT_DISTANCE_WARNING_M = 0.02
+"""The best grasp's wrist further than this from the requested root distance is reported in
+the result's ``warnings`` (``root_distance_not_kept``)."""
+
+
+def root_distance_warning(quality: GraspQuality, requested: float) -> str | None:
+    """A warning when the best grasp's achieved root distance is more than
+    :data:`ROOT_DISTANCE_WARNING_M` off the request: the refinement gave up the requested
+    distance to clear the object or the table (e.g. fingers that would have gone through a
+    flat object lying on the table, or a single view's hidden side). None otherwise."""
+    achieved = float(quality.root_distance_m)
+    if not math.isfinite(achieved) or abs(achieved - float(requested)) <= ROOT_DISTANCE_WARNING_M:
+        return None
+    return (f'root_distance_not_kept: the best grasp\'s wrist is {achieved:.3f} m from the object '
+            f'against the requested {float(requested):.3f} m (moved to clear the object or the '
+            f'support plane); its metrics say how well it holds')
+
+
 def _np32(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().numpy().astype(np.float32)
 
@@ -373,6 +391,9 @@ class GraspPipeline:
             warnings.append(f'all_grasps_below_support_plane: no grasp keeps its hand and forearm '
                             f'within {-tol:.3f} m of the support plane; the best one reaches '
                             f'{-lowest:.3f} m below it')
+        kept = root_distance_warning(result.metrics[result.best_index], controls.requested_root_distance)
+        if kept is not None:
+            warnings.append(kept)
         nan = np.float32(np.nan)
         result.viewpoint = (np.full(3, nan) if scene.viewpoint is None
                             else scene.viewpoint.astype(np.float32))
