@@ -324,7 +324,11 @@ def test_warm_start_keeps_the_checkpoint_weights_and_normalisation(tiny_checkpoi
     assert torch.equal(t.norm.target_mean, ref.target_mean) and torch.equal(t.norm.target_std, ref.target_std)
     assert t.model_cfg.rest_vertex_ids == ref.model_config.rest_vertex_ids
     res = train(cfg, other, tmp_path / 'warm2', resume=False, progress=False)
-    moved = load_checkpoint(res.checkpoint).model.state_dict()
+    saved = load_checkpoint(res.checkpoint)
+    moved = saved.model.state_dict()
+    prov = saved.training_summary['warm_start']
+    assert prov['training_data_version'] == ref.training_data_version
+    assert prov['training_summary']['steps'] == ref.training_summary['steps']
     assert any(not torch.equal(state[k], moved[k]) for k in state)    # it trained from there
     cold = Trainer(preset_config('tiny', steps=2, batch_size=8), other, tmp_path / 'cold', resume=False,
                    progress=False, rank=0, world=1, device=torch.device('cpu'))

@@ -173,6 +173,8 @@ class Trainer:
         state = self._load_state(resume)
         init = _warm_start(config.init_from, self.model_cfg, arrays.hand_model_id, self.corpus) \
             if state is None and config.init_from else None
+        self.warm_start = (state.get('warm_start') if state is not None else
+                           init[2] if init is not None else None)
         if state is not None:
             norm = Normalization(state['target_mean'], state['target_std'], state['cond_stats'])
         elif init is not None:
@@ -364,7 +366,8 @@ class Trainer:
                     num_parameters=self.n_params, num_train_samples=len(self.train_idx),
                     num_val_samples=len(self.val_idx),
                     wall_s=round(self.prior_elapsed + time.perf_counter() - self.t0, 1), **self.val,
-                    stopped_by_time_budget=self.stopped_by_time, train_config=config.to_dict())
+                    stopped_by_time_budget=self.stopped_by_time, train_config=config.to_dict(),
+                    **({'warm_start': self.warm_start} if self.warm_start else {}))
 
     def checkpoint(self, step_done: int, final: bool) -> None:
         """Rank 0: the resume state, then the EMA checkpoint in out_dir/last (or out_dir/final)."""
@@ -375,7 +378,7 @@ class Trainer:
                             'optimizer': self.opt.state_dict(), 'model_config': self.model_cfg.to_dict(),
                             'train_config': config.to_dict(), 'target_mean': norm.target_mean.cpu(),
                             'target_std': norm.target_std.cpu(), 'cond_stats': norm.cond,
-                            'torch_rng_state': torch.get_rng_state(),
+                            'torch_rng_state': torch.get_rng_state(), 'warm_start': self.warm_start,
                             'elapsed_s': self.prior_elapsed + time.perf_counter() - self.t0},
                            self.out_dir / STATE_FILE)
         save_checkpoint(self.out_dir / ('final' if final else 'last'), self.ema,
@@ -419,10 +422,12 @@ class Trainer:
                            num_parameters=self.n_params)
 
 
-def _warm_start(path: str, model_cfg: DenoiserConfig, hand_model_id: str, corpus) -> tuple[dict, Normalization]:
-    """(weights, normalisation) of the checkpoint ``path`` a run starts from (``init_from``).
-    Its model config, hand model and BPS basis must be this run's; its normalisation is kept, so
-    the weights keep their meaning on the new corpus."""
+def _warm_start(path: str, model_cfg: DenoiserConfig, hand_model_id: str,
+                corpus) -> tuple[dict, Normalization, dict]:
+    """(weights, normalisation, provenance) of the checkpoint ``path`` a run starts from
+    (``init_from``). Its model config, hand model and BPS basis must be this run's; its
+    normalisation is kept, so the weights keep their meaning on the new corpus. The provenance
+    (its weights' hash, training data and training summary) goes into this run's summary."""
     from dcgrasp_ros.core.diffusion.checkpoint import load_checkpoint
     ckpt = load_checkpoint(path, expected_hand_id=hand_model_id)
     ignore = ('p_drop_shape', 'p_drop_pose')
@@ -437,7 +442,13 @@ def _warm_start(path: str, model_cfg: DenoiserConfig, hand_model_id: str, corpus
     state = ckpt.model.state_dict()
     cond = {name: state[name].clone() for name in ('bps_mean', 'bps_std', 'rest_mean', 'rest_std',
                                                     'root_distance_mean', 'root_distance_std')}
-    return state, Normalization(ckpt.target_mean.cpu(), ckpt.target_std.cpu(), cond)
+    from dcgrasp_ros.core.diffusion.checkpoint import read_checkpoint_config
+    meta = read_checkpoint_config(path)
+    prior = {k: v for k, v in ckpt.training_summary.items() if k != 'warm_start'}
+    provenance = {'path': str(path), 'weights_sha256': meta.get('weights_sha256'),
+                  'training_data_version': ckpt.training_data_version, 'git_revision': ckpt.git_revision,
+                  'training_summary': prior}
+    return state, Normalization(ckpt.target_mean.cpu(), ckpt.target_std.cpu(), cond), provenance
 
 
 def _load_corpus(corpus_dir):
