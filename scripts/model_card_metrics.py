@@ -254,7 +254,13 @@ def readme_limits(summary: dict, paper: dict) -> str:
 # --------------------------------------------------------------------------------------
 # corpus and training prose: docs/corpus/manifest_summary.json and the shipped checkpoints
 # --------------------------------------------------------------------------------------
-CORPUS_SUMMARY = REPO / 'docs' / 'corpus' / 'manifest_summary.json'
+CORPUS_SUMMARIES = (REPO / 'docs' / 'corpus' / 'manifest_summary.json',
+                    REPO / 'docs' / 'corpus' / 'v2' / 'manifest_summary.json')
+"""The corpora in the order the shipped weights met them: v1 (preset ``default``, the first
+training run) and v2 (preset ``v2``, the warm-started fine-tune). A checkpoint trained in one
+stage reads the last one only."""
+CORPUS_DIRS = {'default': 'data/corpus', 'v2': 'data/corpus_v2'}
+REPORT_DIRS = {'default': 'docs/corpus/README.md', 'v2': 'docs/corpus/v2/README.md'}
 WEIGHTS_DIR = REPO / 'dcgrasp_ros' / 'weights'
 CHECKPOINTS = ('dcgrasp', 'baseline')
 WORDS = ('no', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine', 'ten', 'eleven', 'twelve')
@@ -264,15 +270,38 @@ FAMILY_WORDS = {'superquadric': 'superquadrics', 'ellipsoid': 'ellipsoids', 'rou
                 'cup': 'cups with handles', 'convex_hull': 'convex hulls'}
 
 
-def load_sources(corpus: Path = CORPUS_SUMMARY, weights: Path = WEIGHTS_DIR) -> dict:
-    """The committed files the corpus and training prose reads: the corpus manifest summary,
-    each shipped checkpoint's config.json and the size of its weights file."""
+def _signature(version: str) -> str:
+    """The corpus build signature of a ``training_data_version`` ('corpus-v1-<signature>')."""
+    return str(version).rsplit('-', 1)[-1]
+
+
+def load_sources(corpus=None, weights: Path = WEIGHTS_DIR) -> dict:
+    """The committed files the corpus and training prose reads: each shipped checkpoint's
+    config.json and the size of its weights file, and the manifest summary of the corpus of
+    each of its training stages, matched by build signature among :data:`CORPUS_SUMMARIES`
+    (``corpus``: a manifest summary path that replaces the last stage's)."""
     ckpts = {}
     for name in CHECKPOINTS:
         d = Path(weights) / name
         ckpts[name] = {'config': json.loads((d / 'config.json').read_text()),
                        'weights_bytes': (d / 'model.safetensors').stat().st_size}
-    return {'corpus': json.loads(Path(corpus).read_text()), 'checkpoints': ckpts}
+    config = ckpts['dcgrasp']['config']
+    warm = config['training_summary'].get('warm_start') or {}
+    versions = ([warm['training_data_version']] if warm else []) + [config['training_data_version']]
+    known = {}
+    for path in CORPUS_SUMMARIES:
+        if path.is_file():
+            data = json.loads(path.read_text())
+            known[str(data.get('signature'))] = data
+    corpora = []
+    for v in versions:
+        if _signature(v) not in known:
+            raise SystemExit(f'[model_card_metrics] no manifest summary among {[str(p) for p in CORPUS_SUMMARIES]} '
+                             f'has the signature of training data {v!r}')
+        corpora.append(known[_signature(v)])
+    if corpus is not None:
+        corpora[-1] = json.loads(Path(corpus).read_text())
+    return {'corpus': corpora[-1], 'corpora': corpora, 'checkpoints': ckpts}
 
 
 def _word(n: int) -> str:
@@ -297,45 +326,73 @@ def _summary_of(sources: dict, name: str) -> dict:
     return sources['checkpoints'][name]['config']['training_summary']
 
 
-def _corpus_facts(sources: dict) -> dict:
-    """The corpus numbers the prose quotes, formatted, from the manifest summary."""
-    c = sources['corpus']
-    types = c['acceptance_per_type']
+def _corpus_facts(sources: dict, corpus: Optional[dict] = None) -> dict:
+    """The corpus numbers the prose quotes, formatted, from a manifest summary (default: the
+    corpus of the last training stage)."""
+    c = sources['corpus'] if corpus is None else corpus
+    types = {t: v for t, v in c['acceptance_per_type'].items() if v['attempts'] > 0}
     rare = min(types, key=lambda t: types[t]['accepted'])
     families = c['preset']['families']
+    preset = c['preset']['name']
     return {'grasps': f'{c["num_samples"]:,}', 'grasps_k': _thousands(c['num_samples']),
             'objects': f'{c["num_objects"]:,}', 'families': len(families),
             'family_words': ', '.join(FAMILY_WORDS.get(f, f) for f in families),
             'types': _word(len(types)), 'type_words': ', '.join(t.replace('_', ' ') for t in types),
             'minutes': f'{c["build_time_s"] / 60:.0f}', 'per_s': f'{c["accepted_per_s"]:.1f}',
-            'acceptance': _pct(c['acceptance_rate']), 'preset': c['preset']['name'], 'seed': c['seed'],
+            'acceptance': _pct(c['acceptance_rate']), 'preset': preset, 'seed': c['seed'],
+            'dir': CORPUS_DIRS.get(preset, f'data/corpus_{preset}'),
+            'report': REPORT_DIRS.get(preset, f'docs/corpus/{preset}/README.md'),
             'rare_type': rare.replace('_', ' '), 'rare_share': _pct(types[rare]['accepted'] / c['num_samples'])}
+
+
+def _stages(summary: dict) -> List[dict]:
+    """The training summaries of a checkpoint's stages, first to last (a warm-started run
+    carries the summary of the run it started from)."""
+    prior = (summary.get('warm_start') or {}).get('training_summary')
+    return ([prior] if prior else []) + [summary]
 
 
 def _training_facts(sources: dict) -> dict:
     """The training numbers the prose quotes, formatted, from the checkpoints' config.json."""
     ts = {n: _summary_of(sources, n) for n in CHECKPOINTS}
+    stages = {n: _stages(t) for n, t in ts.items()}
     tc = ts['dcgrasp']['train_config']
     mb = [sources['checkpoints'][n]['weights_bytes'] / 1e6 for n in CHECKPOINTS]
     version = sources['checkpoints']['dcgrasp']['config']['training_data_version']
+    total = {n: sum(s['wall_s'] for s in st) for n, st in stages.items()}
     return {'minutes': _span([t['wall_s'] / 60 for t in ts.values()]), 'mb_each': _span(mb, 0, ' MB'),
+            'total_minutes': _span([v / 60 for v in total.values()]),
             'mb': {n: f'{v:.1f} MB' for n, v in zip(CHECKPOINTS, mb)},
             'params': {n: f'{t["num_parameters"] / 1e6:.2f} M' for n, t in ts.items()},
             'threads': tc['num_threads'], 'seed': tc['seed'], 'budget': f'{tc["time_budget_s"]:g}',
             'version': version, 'signature': version.rsplit('-', 1)[-1], 'tc': tc, 'ts': ts,
+            'stages': stages, 'warm': len(stages['dcgrasp']) > 1,
             'train_k': _thousands(ts['dcgrasp']['num_train_samples'])}
 
 
-def _train_command(t: dict) -> str:
-    return (f'dcgrasp train --data data/corpus --out runs/dcgrasp_v2 --config default --threads {t["threads"]} '
-            f'--seed {t["seed"]} --time-budget {t["budget"]}')
+def _train_command(t: dict, stage: int = -1, corpus: Optional[dict] = None) -> str:
+    """The command of a training stage of the DCGrasp checkpoint (default: the last)."""
+    s = t['stages']['dcgrasp'][stage]
+    tc = s['train_config']
+    data = corpus['dir'] if corpus else 'data/corpus'
+    last = stage in (-1, len(t['stages']['dcgrasp']) - 1)
+    out = 'runs/dcgrasp_v4' if (t['warm'] and last) else 'runs/dcgrasp_v2'
+    cmd = (f'dcgrasp train --data {data} --out {out} --config default --threads {tc["num_threads"]} '
+           f'--seed {tc["seed"]} --time-budget {tc["time_budget_s"]:g}')
+    if tc.get('view_share'):
+        cmd += f' --view-share {tc["view_share"]:g}'
+    if tc.get('init_from'):
+        cmd += f' --init-from runs/dcgrasp_v2/final --lr {_sci(tc["lr"])}'
+    return cmd
 
 
 def _corpus_command(c: dict) -> str:
-    return f'dcgrasp corpus --out data/corpus --preset {c["preset"]} --seed {c["seed"]} --workers 2'
+    return f'dcgrasp corpus --out {c["dir"]} --preset {c["preset"]} --seed {c["seed"]} --workers 2'
 
 
 def readme_corpus(sources: dict) -> str:
+    if len(sources['corpora']) > 1:
+        return _readme_corpora(sources)
     c = _corpus_facts(sources)
     return '\n'.join([
         f'No human grasp data set can be had here, so the corpus is synthesised by optimisation on {c["families"]}',
@@ -351,6 +408,8 @@ def readme_corpus(sources: dict) -> str:
 
 
 def readme_model_card(sources: dict) -> str:
+    if _training_facts(sources)['warm']:
+        return _readme_model_card_stages(sources)
     t = _training_facts(sources)
     return '\n'.join([
         'The shipped checkpoints (`dcgrasp_ros/weights/dcgrasp`, and the pose-only Baseline in',
@@ -361,6 +420,8 @@ def readme_model_card(sources: dict) -> str:
 
 
 def readme_corpus_limits(sources: dict) -> str:
+    if len(sources['corpora']) > 1:
+        return _readme_corpus_limits_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     return '\n'.join([
         f'- The training corpus is synthetic ({c["grasps_k"]} grasps on {c["objects"]} procedural objects, '
@@ -409,6 +470,8 @@ def model_card_checkpoints(sources: dict) -> str:
 
 
 def model_card_training_data(sources: dict) -> str:
+    if len(sources['corpora']) > 1:
+        return _model_card_training_data_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     ts = t['ts']['dcgrasp']
     return '\n'.join([
@@ -434,6 +497,8 @@ def _lambdas(tc: dict) -> str:
 
 
 def model_card_training_run(sources: dict) -> str:
+    if _training_facts(sources)['warm']:
+        return _model_card_training_run_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     ts, tc = t['ts'], t['tc']
     hardware = 'no GPU' if ts['dcgrasp']['device'] == 'cpu' else f'device {ts["dcgrasp"]["device"]}'
@@ -466,10 +531,155 @@ def model_card_training_run(sources: dict) -> str:
 
 
 def model_card_limits(sources: dict) -> str:
+    if len(sources['corpora']) > 1:
+        return _model_card_limits_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     return '\n'.join([
         f'- A synthetic corpus ({c["grasps_k"]} grasps, {c["objects"]} procedural objects) and a short CPU '
         f'training run ({t["minutes"]} min): the model',
+        '  follows the controls only approximately and its candidates often need the refinement to',
+        '  remove penetration. A `large` preset for both corpus and model exists for a GPU machine but',
+        '  has not been run.'])
+
+
+# --------------------------------------------------------------------------------------
+# two training stages: the v1 run, then a warm-started fine-tune on corpus v2
+# --------------------------------------------------------------------------------------
+def _stage_facts(sources: dict) -> List[dict]:
+    return [_corpus_facts(sources, c) for c in sources['corpora']]
+
+
+def _views_of(corpus: dict) -> int:
+    return int(corpus['preset'].get('views_per_object') or 0)
+
+
+def _readme_corpora(sources: dict) -> str:
+    c1, c2 = _stage_facts(sources)
+    views = _views_of(sources['corpora'][-1])
+    return '\n'.join([
+        'No human grasp data set can be had here, so the corpora are synthesised by optimisation on '
+        f'{c2["families"]}',
+        'families of procedural objects (never the evaluation objects), filtered for penetration, contact,',
+        f'joint limits and stability. **Corpus v1** ({c1["types"]} grasp types): `{_corpus_command(c1)}`',
+        f'gave **{c1["grasps"]} grasps on {c1["objects"]} objects in {c1["minutes"]} min** here ({c1["per_s"]} '
+        f'accepted grasps/s, acceptance {c1["acceptance"]}).',
+        f'**Corpus v2**, grasps that hold ({c2["types"]} holding types, force closure, {_word(views)} single depth',
+        f'views per object): `{_corpus_command(c2)}` gave **{c2["grasps"]} grasps on {c2["objects"]} objects in',
+        f'{c2["minutes"]} min** ({c2["per_s"]} accepted grasps/s, acceptance {c2["acceptance"]}); both with two '
+        'worker processes',
+        'on the 2 cores. The reports have the acceptance per family and grasp type, the distributions, a',
+        'simulated-stability check and the gallery: [docs/corpus/README.md](docs/corpus/README.md),',
+        '[docs/corpus/v2/README.md](docs/corpus/v2/README.md). The corpora are not committed; the commands',
+        'and seeds rebuild them.'])
+
+
+def _minutes(summaries: List[dict]) -> str:
+    return _span([s['wall_s'] / 60 for s in summaries])
+
+
+def _readme_model_card_stages(sources: dict) -> str:
+    t = _training_facts(sources)
+    c1, c2 = _stage_facts(sources)
+    first = [t['stages'][n][0] for n in CHECKPOINTS]
+    last = [t['stages'][n][-1] for n in CHECKPOINTS]
+    return '\n'.join([
+        'The shipped checkpoints (`dcgrasp_ros/weights/dcgrasp`, and the pose-only Baseline in',
+        f'`dcgrasp_ros/weights/baseline`, {t["mb_each"]} each) were trained on this 2-core CPU in two stages, '
+        'each run',
+        f'side by side with the other: {_minutes(first)} minutes on corpus v1, then a warm-started fine-tune of',
+        f'{_minutes(last)} minutes on corpus v2',
+        f'(`{_train_command(t, -1, c2)}`).',
+        'Full details, the reproduction commands and the limits are in [MODEL_CARD.md](MODEL_CARD.md).'])
+
+
+def _readme_corpus_limits_stages(sources: dict) -> str:
+    c1, c2 = _stage_facts(sources)
+    t = _training_facts(sources)
+    return '\n'.join([
+        f'- The training corpora are synthetic ({c1["grasps_k"]} + {c2["grasps_k"]} grasps on {c1["objects"]} + '
+        f'{c2["objects"]} procedural objects)',
+        f'  and the model was trained for {t["total_minutes"]} minutes in all on a 2-core CPU. Some grasps look',
+        '  contorted (see the galleries).'])
+
+
+def _model_card_training_data_stages(sources: dict) -> str:
+    c1, c2 = _stage_facts(sources)
+    t = _training_facts(sources)
+    ts = t['ts']['dcgrasp']
+    views = _views_of(sources['corpora'][-1])
+    share = t['tc'].get('view_share') or 0.0
+    return '\n'.join([
+        'No captured human grasp data can be had here (the paper uses GraspShape and GRAB). The model',
+        'is trained in two stages on the project\'s synthetic corpora, procedural objects of',
+        f'{c1["families"]} families ({c1["family_words"]}):',
+        '',
+        f'1. **corpus v1** (`docs/corpus/README.md`): **{c1["grasps"]} grasps on {c1["objects"]} objects**, '
+        f'{c1["types"]} grasp types',
+        f'   ({c1["type_words"]}), found by optimisation and filtered (penetration ≤ 4 mm, contact within',
+        '   5 mm, joint limits, a stability energy);',
+        f'2. **corpus v2** (`docs/corpus/v2/README.md`): **{c2["grasps"]} grasps on {c2["objects"]} other objects**, '
+        f'{c2["types"]} holding',
+        f'   types ({c2["type_words"]}), kept only in force closure (Ferrari-Canny ε ≥ 0), each object also',
+        f'   seen by {_word(views)} virtual depth views; {_pct(share)} of the training samples read a view '
+        'instead of the',
+        '   full object (issue 13).',
+        '',
+        'Shapes β: 80 % N(0, I), 20 % U[-3, 3]. None of the evaluation objects (mug, can, smartphone,',
+        f'apple, doorknob, torus) or their generator is used. {_pct(t["tc"]["val_fraction"])} of the objects of '
+        'each corpus',
+        f'are held out for validation (v2: {ts["num_val_samples"]:,} grasps; {ts["num_train_samples"]:,} grasps '
+        'train).'])
+
+
+def _model_card_training_run_stages(sources: dict) -> str:
+    c1, c2 = _stage_facts(sources)
+    t = _training_facts(sources)
+    st = t['stages']
+    hardware = 'no GPU' if t['ts']['dcgrasp']['device'] == 'cpu' else f'device {t["ts"]["dcgrasp"]["device"]}'
+
+    def cells(i, fmt_one):
+        return ' | '.join(fmt_one(st[n][i]) if i < len(st[n]) or i == -1 else 'n/a' for n in CHECKPOINTS)
+
+    def wall(s):
+        return f'{s["wall_s"]:.0f} s' + (' (time budget)' if s.get('stopped_by_time_budget') else '')
+
+    def steps(s):
+        return f'{s["steps"]} × {s["batch_size"]}'
+
+    def losses(s):
+        return f'{s["train_loss"]:.3f} / {s["val_loss"]:.3f}'
+    rows = ['| | DCGrasp | Baseline |', '|---|---|---|']
+    for i, (name, c) in enumerate((('1: corpus v1', c1), ('2: corpus v2, warm start', c2))):
+        rows += [f'| stage {name}: command | `{_train_command(t, i, c)}` | same `--baseline` |',
+                 f'| wall time | {cells(i, wall)} |',
+                 f'| steps × batch | {cells(i, steps)} |',
+                 f'| final train / val loss | {cells(i, losses)} |']
+    tc2 = st['dcgrasp'][-1]['train_config']
+    rows += [f'| hardware | this project\'s 2-core CPU ({hardware}), the two checkpoints side by side, '
+             f'{_word(t["threads"])} thread each | same |', '',
+             f'Corpora: `{_corpus_command(c1)}` ({c1["minutes"]} min here) and `{_corpus_command(c2)}` '
+             f'({c2["minutes"]} min);',
+             f'the checkpoints record the last as `training_data_version: {t["version"]}` and the first in',
+             '`training_summary.warm_start`. The fine-tune starts from the stage-1 EMA weights and keeps their',
+             f'normalisation (`--init-from`); AdamW, lr {_sci(tc2["lr"])} with {tc2["warmup_steps"]} warm-up steps '
+             f'and cosine decay to {_pct(tc2["min_lr_ratio"])},',
+             f'weight decay {tc2["weight_decay"]:g}, EMA {tc2["ema_decay"]:g} (the EMA weights ship), loss weights '
+             f'{_lambdas(tc2)} on per-dimension',
+             f'normalised targets. Stage 1 used lr {_sci(st["dcgrasp"][0]["train_config"]["lr"])}; both stages '
+             'were stopped by their time budget.'
+             if all(s.get('stopped_by_time_budget') for s in st['dcgrasp']) else
+             f'normalised targets. Stage 1 used lr {_sci(st["dcgrasp"][0]["train_config"]["lr"])}.']
+    return '\n'.join(rows)
+
+
+def _model_card_limits_stages(sources: dict) -> str:
+    c1, c2 = _stage_facts(sources)
+    t = _training_facts(sources)
+    first = [t['stages'][n][0] for n in CHECKPOINTS]
+    last = [t['stages'][n][-1] for n in CHECKPOINTS]
+    return '\n'.join([
+        f'- Synthetic corpora ({c1["grasps_k"]} + {c2["grasps_k"]} grasps, {c1["objects"]} + {c2["objects"]} '
+        f'procedural objects) and short CPU training runs ({_minutes(first)} + {_minutes(last)} min): the model',
         '  follows the controls only approximately and its candidates often need the refinement to',
         '  remove penetration. A `large` preset for both corpus and model exists for a GPU machine but',
         '  has not been run.'])
@@ -579,8 +789,10 @@ def main(argv=None) -> int:
     p.add_argument('--readme', default=None, metavar='README.md')
     p.add_argument('--cells', default=None, metavar='JSON',
                    help='scripts/bench_object_cells.py output: replaces the per-scale cells of the summary')
-    p.add_argument('--corpus', default=str(CORPUS_SUMMARY), metavar='manifest_summary.json',
-                   help='the corpus numbers (default: docs/corpus/manifest_summary.json)')
+    p.add_argument('--corpus', default=None, metavar='manifest_summary.json',
+                   help="the last training stage's corpus numbers (default: the summary among "
+                        'docs/corpus/manifest_summary.json and docs/corpus/v2/manifest_summary.json '
+                        "whose signature the checkpoint's training_data_version names)")
     p.add_argument('--weights', default=str(WEIGHTS_DIR), metavar='DIR',
                    help='the checkpoints dcgrasp/ and baseline/ the training numbers come from '
                         '(default: dcgrasp_ros/weights)')
@@ -591,7 +803,7 @@ def main(argv=None) -> int:
     if args.cells:
         summary['cells'] = cells_section(json.loads(Path(args.cells).read_text()),
                                          'scripts/bench_object_cells.py result')
-    regions = expected_regions(summary, load_paper_tables(), load_sources(Path(args.corpus), Path(args.weights)))
+    regions = expected_regions(summary, load_paper_tables(), load_sources(args.corpus, Path(args.weights)))
     targets = [(f, regions[k]) for f, k in ((args.model_card, 'model_card'), (args.readme, 'readme')) if f]
     if args.check:
         stale = [f'{f}: {name}' for f, exp in targets for name in stale_regions(Path(f), exp)]

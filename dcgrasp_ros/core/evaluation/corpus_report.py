@@ -21,8 +21,10 @@ from dcgrasp_ros.core.metrics import grasp as metrics
 __all__ = ['write_report', 'simulate_subset']
 
 SUMMARY_KEYS = ('num_samples', 'num_objects', 'acceptance_rate', 'acceptance_per_type', 'acceptance_per_family',
-                'rejections', 'build_time_s', 'accepted_per_s', 'seed', 'preset')
-"""Manifest entries copied into manifest_summary.json (with the simulation results)."""
+                'rejections', 'build_time_s', 'accepted_per_s', 'seed', 'preset', 'signature')
+"""Manifest entries copied into manifest_summary.json (with the simulation results; and the
+per-type quality of a v2 build, ``quality_per_type``, when the manifest has it). The signature
+is what a checkpoint's ``training_data_version`` names."""
 
 
 def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
@@ -53,7 +55,9 @@ def write_report(corpus_dir, report_dir, *, hand_source=None, seed: int = 0,
     md = rd / 'README.md'
     md.write_text('\n'.join(lines) + _kept_section(md))
     (rd / 'manifest_summary.json').write_text(json.dumps(
-        {k: man[k] for k in SUMMARY_KEYS} | {'simulation': sim}, indent=1))
+        {k: man.get(k) for k in SUMMARY_KEYS}
+        | ({'quality_per_type': man['quality_per_type']} if 'quality_per_type' in man else {})
+        | {'simulation': sim}, indent=1))
     return md
 
 
