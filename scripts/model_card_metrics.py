@@ -649,8 +649,8 @@ def _model_card_training_run_stages(sources: dict) -> str:
     def losses(s):
         return f'{s["train_loss"]:.3f} / {s["val_loss"]:.3f}'
     rows = ['| | DCGrasp | Baseline |', '|---|---|---|']
-    for i, (name, c) in enumerate((('1: corpus v1', c1), ('2: corpus v2, warm start', c2))):
-        rows += [f'| stage {name}: command | `{_train_command(t, i, c)}` | same `--baseline` |',
+    for i, (name, c) in enumerate((('1 (corpus v1)', c1), ('2 (corpus v2, warm start)', c2))):
+        rows += [f'| stage {name} command | `{_train_command(t, i, c)}` | same `--baseline` |',
                  f'| wall time | {cells(i, wall)} |',
                  f'| steps × batch | {cells(i, steps)} |',
                  f'| final train / val loss | {cells(i, losses)} |']

@@ -176,3 +176,47 @@ def test_torus_cells_are_reproduced_by_the_benchmark_code(mcm, tmp_path):
         assert c['summary']['pen_pct'] == ref['pen_pct'], key(c)
         assert c['summary']['max_pen_mm']['mean'] == pytest.approx(ref['max_pen_mm']['mean'], abs=1e-3), key(c)
     shutil.rmtree(tmp_path / 'cells_run', ignore_errors=True)
+
+
+def test_two_stage_training_prose_follows_the_warm_start(mcm, tmp_path):
+    """A checkpoint fine-tuned on corpus v2 from the v1 run (``dcgrasp train --init-from``):
+    the prose names both corpora (found by their build signatures) and both training stages."""
+    v2 = json.loads((REPO / 'docs' / 'corpus' / 'v2' / 'manifest_summary.json').read_text())
+    weights = tmp_path / 'weights'
+    for name in ('dcgrasp', 'baseline'):
+        (weights / name).mkdir(parents=True)
+        config = json.loads((REPO / 'dcgrasp_ros' / 'weights' / name / 'config.json').read_text())
+        prior = copy.deepcopy(config['training_summary'])
+        ts = config['training_summary']
+        ts.update(steps=5873, wall_s=1502.0, train_loss=0.425, val_loss=0.418, num_train_samples=24_937,
+                  num_val_samples=2_573)
+        ts['train_config'].update(lr=5e-4, view_share=0.3, init_from='/somewhere/dcgrasp')
+        ts['warm_start'] = {'training_data_version': config['training_data_version'], 'training_summary': prior}
+        config['training_data_version'] = f'corpus-v1-{v2["signature"]}'
+        (weights / name / 'config.json').write_text(json.dumps(config))
+        shutil.copy(REPO / 'dcgrasp_ros' / 'weights' / name / 'model.safetensors', weights / name)
+    src = mcm.load_sources(weights=weights)
+    assert [c['num_samples'] for c in src['corpora']] == [56_749, v2['num_samples']]
+    regions = mcm.expected_regions(_summary(), mcm.load_paper_tables(), src)
+    data = regions['model_card']['model-training-data']
+    assert '**corpus v1**' in data and f'**{v2["num_samples"]:,} grasps on 540 other objects**' in data
+    assert '30 % of the training samples read a view' in data and '(v2: 2,573 grasps; 24,937' in data
+    run = regions['model_card']['model-training-run']
+    assert '| steps × batch | 4579 × 256 | 4874 × 256 |' in run and '| steps × batch | 5873 × 256 |' in run
+    assert '--init-from runs/dcgrasp_v2/final --lr 5e-4' in run and '--data data/corpus_v2' in run
+    assert 'two stages' in regions['readme']['model-card-summary']
+    assert '(57k + 28k grasps on 900 + 540 procedural objects)' in regions['readme']['corpus-limits']
+    assert '**Corpus v2**' in regions['readme']['corpus-summary']
+    assert '(57k + 28k grasps, 900 + 540' in regions['model_card']['model-limits-corpus']
+
+
+def test_a_checkpoint_whose_corpus_has_no_summary_is_refused(mcm, tmp_path):
+    weights = tmp_path / 'weights'
+    for name in ('dcgrasp', 'baseline'):
+        (weights / name).mkdir(parents=True)
+        config = json.loads((REPO / 'dcgrasp_ros' / 'weights' / name / 'config.json').read_text())
+        config['training_data_version'] = 'corpus-v1-0000000000000000'
+        (weights / name / 'config.json').write_text(json.dumps(config))
+        shutil.copy(REPO / 'dcgrasp_ros' / 'weights' / name / 'model.safetensors', weights / name)
+    with pytest.raises(SystemExit, match='signature'):
+        mcm.load_sources(weights=weights)
