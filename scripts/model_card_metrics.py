@@ -260,7 +260,6 @@ CORPUS_SUMMARIES = (REPO / 'docs' / 'corpus' / 'manifest_summary.json',
 training run) and v2 (preset ``v2``, the warm-started fine-tune). A checkpoint trained in one
 stage reads the last one only."""
 CORPUS_DIRS = {'default': 'data/corpus', 'v2': 'data/corpus_v2'}
-REPORT_DIRS = {'default': 'docs/corpus/README.md', 'v2': 'docs/corpus/v2/README.md'}
 WEIGHTS_DIR = REPO / 'dcgrasp_ros' / 'weights'
 CHECKPOINTS = ('dcgrasp', 'baseline')
 WORDS = ('no', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine', 'ten', 'eleven', 'twelve')
@@ -341,8 +340,12 @@ def _corpus_facts(sources: dict, corpus: Optional[dict] = None) -> dict:
             'minutes': f'{c["build_time_s"] / 60:.0f}', 'per_s': f'{c["accepted_per_s"]:.1f}',
             'acceptance': _pct(c['acceptance_rate']), 'preset': preset, 'seed': c['seed'],
             'dir': CORPUS_DIRS.get(preset, f'data/corpus_{preset}'),
-            'report': REPORT_DIRS.get(preset, f'docs/corpus/{preset}/README.md'),
             'rare_type': rare.replace('_', ' '), 'rare_share': _pct(types[rare]['accepted'] / c['num_samples'])}
+
+
+def _minutes(summaries: List[dict]) -> str:
+    """The span of the wall times of training runs, in minutes ('25' or '24-26')."""
+    return _span([s['wall_s'] / 60 for s in summaries])
 
 
 def _stages(summary: dict) -> List[dict]:
@@ -359,13 +362,15 @@ def _training_facts(sources: dict) -> dict:
     tc = ts['dcgrasp']['train_config']
     mb = [sources['checkpoints'][n]['weights_bytes'] / 1e6 for n in CHECKPOINTS]
     version = sources['checkpoints']['dcgrasp']['config']['training_data_version']
-    total = {n: sum(s['wall_s'] for s in st) for n, st in stages.items()}
-    return {'minutes': _span([t['wall_s'] / 60 for t in ts.values()]), 'mb_each': _span(mb, 0, ' MB'),
-            'total_minutes': _span([v / 60 for v in total.values()]),
+    total = [{'wall_s': sum(s['wall_s'] for s in st)} for st in stages.values()]
+    return {'minutes': _minutes(list(ts.values())), 'mb_each': _span(mb, 0, ' MB'),
+            'total_minutes': _minutes(total),
+            'first_minutes': _minutes([st[0] for st in stages.values()]),
+            'last_minutes': _minutes([st[-1] for st in stages.values()]),
             'mb': {n: f'{v:.1f} MB' for n, v in zip(CHECKPOINTS, mb)},
             'params': {n: f'{t["num_parameters"] / 1e6:.2f} M' for n, t in ts.items()},
             'threads': tc['num_threads'], 'seed': tc['seed'], 'budget': f'{tc["time_budget_s"]:g}',
-            'version': version, 'signature': version.rsplit('-', 1)[-1], 'tc': tc, 'ts': ts,
+            'version': version, 'signature': _signature(version), 'tc': tc, 'ts': ts,
             'stages': stages, 'warm': len(stages['dcgrasp']) > 1,
             'train_k': _thousands(ts['dcgrasp']['num_train_samples'])}
 
@@ -391,7 +396,7 @@ def _corpus_command(c: dict) -> str:
 
 
 def readme_corpus(sources: dict) -> str:
-    if len(sources['corpora']) > 1:
+    if _two_stage(sources):
         return _readme_corpora(sources)
     c = _corpus_facts(sources)
     return '\n'.join([
@@ -408,7 +413,7 @@ def readme_corpus(sources: dict) -> str:
 
 
 def readme_model_card(sources: dict) -> str:
-    if _training_facts(sources)['warm']:
+    if _two_stage(sources):
         return _readme_model_card_stages(sources)
     t = _training_facts(sources)
     return '\n'.join([
@@ -420,7 +425,7 @@ def readme_model_card(sources: dict) -> str:
 
 
 def readme_corpus_limits(sources: dict) -> str:
-    if len(sources['corpora']) > 1:
+    if _two_stage(sources):
         return _readme_corpus_limits_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     return '\n'.join([
@@ -470,7 +475,7 @@ def model_card_checkpoints(sources: dict) -> str:
 
 
 def model_card_training_data(sources: dict) -> str:
-    if len(sources['corpora']) > 1:
+    if _two_stage(sources):
         return _model_card_training_data_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     ts = t['ts']['dcgrasp']
@@ -497,7 +502,7 @@ def _lambdas(tc: dict) -> str:
 
 
 def model_card_training_run(sources: dict) -> str:
-    if _training_facts(sources)['warm']:
+    if _two_stage(sources):
         return _model_card_training_run_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     ts, tc = t['ts'], t['tc']
@@ -531,7 +536,7 @@ def model_card_training_run(sources: dict) -> str:
 
 
 def model_card_limits(sources: dict) -> str:
-    if len(sources['corpora']) > 1:
+    if _two_stage(sources):
         return _model_card_limits_stages(sources)
     c, t = _corpus_facts(sources), _training_facts(sources)
     return '\n'.join([
@@ -545,6 +550,11 @@ def model_card_limits(sources: dict) -> str:
 # --------------------------------------------------------------------------------------
 # two training stages: the v1 run, then a warm-started fine-tune on corpus v2
 # --------------------------------------------------------------------------------------
+def _two_stage(sources: dict) -> bool:
+    """Whether the shipped DCGrasp checkpoint was fine-tuned from an earlier run (one corpus per stage)."""
+    return len(sources['corpora']) > 1
+
+
 def _stage_facts(sources: dict) -> List[dict]:
     return [_corpus_facts(sources, c) for c in sources['corpora']]
 
@@ -573,21 +583,15 @@ def _readme_corpora(sources: dict) -> str:
         'and seeds rebuild them.'])
 
 
-def _minutes(summaries: List[dict]) -> str:
-    return _span([s['wall_s'] / 60 for s in summaries])
-
-
 def _readme_model_card_stages(sources: dict) -> str:
     t = _training_facts(sources)
-    c1, c2 = _stage_facts(sources)
-    first = [t['stages'][n][0] for n in CHECKPOINTS]
-    last = [t['stages'][n][-1] for n in CHECKPOINTS]
+    _, c2 = _stage_facts(sources)
     return '\n'.join([
         'The shipped checkpoints (`dcgrasp_ros/weights/dcgrasp`, and the pose-only Baseline in',
         f'`dcgrasp_ros/weights/baseline`, {t["mb_each"]} each) were trained on this 2-core CPU in two stages, '
         'each run',
-        f'side by side with the other: {_minutes(first)} minutes on corpus v1, then a warm-started fine-tune of',
-        f'{_minutes(last)} minutes on corpus v2',
+        f'side by side with the other: {t["first_minutes"]} minutes on corpus v1, then a warm-started fine-tune of',
+        f'{t["last_minutes"]} minutes on corpus v2',
         f'(`{_train_command(t, -1, c2)}`).',
         'Full details, the reproduction commands and the limits are in [MODEL_CARD.md](MODEL_CARD.md).'])
 
@@ -638,7 +642,7 @@ def _model_card_training_run_stages(sources: dict) -> str:
     hardware = 'no GPU' if t['ts']['dcgrasp']['device'] == 'cpu' else f'device {t["ts"]["dcgrasp"]["device"]}'
 
     def cells(i, fmt_one):
-        return ' | '.join(fmt_one(st[n][i]) if i < len(st[n]) or i == -1 else 'n/a' for n in CHECKPOINTS)
+        return ' | '.join(fmt_one(st[n][i]) if i < len(st[n]) else 'n/a' for n in CHECKPOINTS)
 
     def wall(s):
         return f'{s["wall_s"]:.0f} s' + (' (time budget)' if s.get('stopped_by_time_budget') else '')
@@ -655,6 +659,9 @@ def _model_card_training_run_stages(sources: dict) -> str:
                  f'| steps × batch | {cells(i, steps)} |',
                  f'| final train / val loss | {cells(i, losses)} |']
     tc2 = st['dcgrasp'][-1]['train_config']
+    lr1 = _sci(st['dcgrasp'][0]['train_config']['lr'])
+    budget = ('; both stages were stopped by their time budget'
+              if all(s.get('stopped_by_time_budget') for s in st['dcgrasp']) else '')
     rows += [f'| hardware | this project\'s 2-core CPU ({hardware}), the two checkpoints side by side, '
              f'{_word(t["threads"])} thread each | same |', '',
              f'Corpora: `{_corpus_command(c1)}` ({c1["minutes"]} min here) and `{_corpus_command(c2)}` '
@@ -665,21 +672,16 @@ def _model_card_training_run_stages(sources: dict) -> str:
              f'and cosine decay to {_pct(tc2["min_lr_ratio"])},',
              f'weight decay {tc2["weight_decay"]:g}, EMA {tc2["ema_decay"]:g} (the EMA weights ship), loss weights '
              f'{_lambdas(tc2)} on per-dimension',
-             f'normalised targets. Stage 1 used lr {_sci(st["dcgrasp"][0]["train_config"]["lr"])}; both stages '
-             'were stopped by their time budget.'
-             if all(s.get('stopped_by_time_budget') for s in st['dcgrasp']) else
-             f'normalised targets. Stage 1 used lr {_sci(st["dcgrasp"][0]["train_config"]["lr"])}.']
+             f'normalised targets. Stage 1 used lr {lr1}{budget}.']
     return '\n'.join(rows)
 
 
 def _model_card_limits_stages(sources: dict) -> str:
     c1, c2 = _stage_facts(sources)
     t = _training_facts(sources)
-    first = [t['stages'][n][0] for n in CHECKPOINTS]
-    last = [t['stages'][n][-1] for n in CHECKPOINTS]
     return '\n'.join([
         f'- Synthetic corpora ({c1["grasps_k"]} + {c2["grasps_k"]} grasps, {c1["objects"]} + {c2["objects"]} '
-        f'procedural objects) and short CPU training runs ({_minutes(first)} + {_minutes(last)} min): the model',
+        f'procedural objects) and short CPU training runs ({t["first_minutes"]} + {t["last_minutes"]} min): the model',
         '  follows the controls only approximately and its candidates often need the refinement to',
         '  remove penetration. A `large` preset for both corpus and model exists for a GPU machine but',
         '  has not been run.'])

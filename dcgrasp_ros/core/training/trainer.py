@@ -35,7 +35,7 @@ import time
 import torch
 from torch import Tensor
 
-from dcgrasp_ros.core.diffusion.checkpoint import save_checkpoint
+from dcgrasp_ros.core.diffusion.checkpoint import load_checkpoint, read_checkpoint_config, save_checkpoint
 from dcgrasp_ros.core.diffusion.model import Denoiser, DenoiserConfig, count_parameters
 from dcgrasp_ros.core.diffusion.schedule import NoiseSchedule
 from dcgrasp_ros.core.training.arrays import (Normalization, ShardedBatches, TrainingArrays,
@@ -163,25 +163,24 @@ class Trainer:
             out_dir.mkdir(parents=True, exist_ok=True)
         self.corpus = _load_corpus(corpus)
         model_cfg = replace(config.model, p_drop_shape=config.p_drop_shape, p_drop_pose=config.p_drop_pose)
-        if config.init_from:           # a warm start keeps the checkpoint's rest-vertex subset
-            from dcgrasp_ros.core.diffusion.checkpoint import read_checkpoint_config
-            ids = read_checkpoint_config(config.init_from)['model'].get('rest_vertex_ids')
+        init_meta = read_checkpoint_config(config.init_from) if config.init_from else None
+        if init_meta is not None:      # a warm start keeps the checkpoint's rest-vertex subset
+            ids = init_meta['model'].get('rest_vertex_ids')
             model_cfg = replace(model_cfg, rest_vertex_ids=None if ids is None else tuple(ids))
         arrays, self.model_cfg = prepare_arrays(self.corpus, model_cfg, hand_model=config.hand_model,
                                                 cache_dir=out_dir / 'cache' if self.is_main else None)
         self.train_idx, self.val_idx = split_by_object(arrays.object_id, config.val_fraction, config.seed)
         state = self._load_state(resume)
-        init = _warm_start(config.init_from, self.model_cfg, arrays.hand_model_id, self.corpus) \
-            if state is None and config.init_from else None
-        self.warm_start = (state.get('warm_start') if state is not None else
-                           init[2] if init is not None else None)
+        init_weights = None
         if state is not None:
             norm = Normalization(state['target_mean'], state['target_std'], state['cond_stats'])
-        elif init is not None:
-            norm = init[1]
+            self.warm_start = state.get('warm_start')
+        elif init_meta is not None:
+            init_weights, norm, self.warm_start = _warm_start(config.init_from, init_meta, self.model_cfg,
+                                                              arrays.hand_model_id, self.corpus)
         else:
-            norm = compute_normalization(arrays, self.train_idx)
-        self._build_model(norm, state, None if init is None else init[0])
+            norm, self.warm_start = compute_normalization(arrays, self.train_idx), None
+        self._build_model(norm, state, init_weights)
         self.arrays = arrays.to(device)
         self.norm = norm.to(device)
         self.schedule = NoiseSchedule(config.schedule)
@@ -422,13 +421,12 @@ class Trainer:
                            num_parameters=self.n_params)
 
 
-def _warm_start(path: str, model_cfg: DenoiserConfig, hand_model_id: str,
+def _warm_start(path: str, meta: dict, model_cfg: DenoiserConfig, hand_model_id: str,
                 corpus) -> tuple[dict, Normalization, dict]:
     """(weights, normalisation, provenance) of the checkpoint ``path`` a run starts from
-    (``init_from``). Its model config, hand model and BPS basis must be this run's; its
+    (``init_from``; ``meta`` its config.json). Its model config, hand model and BPS basis must be this run's; its
     normalisation is kept, so the weights keep their meaning on the new corpus. The provenance
     (its weights' hash, training data and training summary) goes into this run's summary."""
-    from dcgrasp_ros.core.diffusion.checkpoint import load_checkpoint
     ckpt = load_checkpoint(path, expected_hand_id=hand_model_id)
     ignore = ('p_drop_shape', 'p_drop_pose')
     saved = {k: v for k, v in ckpt.model_config.to_dict().items() if k not in ignore}
@@ -442,8 +440,6 @@ def _warm_start(path: str, model_cfg: DenoiserConfig, hand_model_id: str,
     state = ckpt.model.state_dict()
     cond = {name: state[name].clone() for name in ('bps_mean', 'bps_std', 'rest_mean', 'rest_std',
                                                     'root_distance_mean', 'root_distance_std')}
-    from dcgrasp_ros.core.diffusion.checkpoint import read_checkpoint_config
-    meta = read_checkpoint_config(path)
     prior = {k: v for k, v in ckpt.training_summary.items() if k != 'warm_start'}
     provenance = {'path': str(path), 'weights_sha256': meta.get('weights_sha256'),
                   'training_data_version': ckpt.training_data_version, 'git_revision': ckpt.git_revision,
