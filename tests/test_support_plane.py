@@ -193,12 +193,13 @@ def test_the_result_json_has_the_scene(pipeline):
 def test_root_distance_warning_when_the_best_grasp_gave_up_the_requested_distance():
     from types import SimpleNamespace
     from dcgrasp_ros.core.pipeline.grasp_pipeline import ROOT_DISTANCE_WARNING_M, root_distance_warning
-    q = lambda r: SimpleNamespace(root_distance_m=r)                               # noqa: E731
-    assert root_distance_warning(q(0.08 + 0.5 * ROOT_DISTANCE_WARNING_M), 0.08) is None
-    assert root_distance_warning(q(float('nan')), 0.08) is None
-    far = root_distance_warning(q(0.145), 0.061)
+    def q(r, requested):             # the GraspQuality fields the warning reads
+        return SimpleNamespace(root_distance_m=r, root_distance_error_m=abs(r - requested))
+    assert root_distance_warning(q(0.08 + 0.5 * ROOT_DISTANCE_WARNING_M, 0.08), 0.08) is None
+    assert root_distance_warning(q(float('nan'), 0.08), 0.08) is None
+    far = root_distance_warning(q(0.145, 0.061), 0.061)
     assert far.startswith('root_distance_not_kept:') and '0.145' in far and '0.061' in far
-    assert root_distance_warning(q(0.03), 0.061).startswith('root_distance_not_kept')
+    assert root_distance_warning(q(0.03, 0.061), 0.061).startswith('root_distance_not_kept')
 
 
 def test_a_flat_object_grasped_from_above_reports_the_lost_root_distance(pipeline):

@@ -209,9 +209,10 @@ def root_distance_warning(quality: GraspQuality, requested: float) -> str | None
     """A warning when the best grasp's achieved root distance is more than
     :data:`ROOT_DISTANCE_WARNING_M` off the request: the refinement gave up the requested
     distance to clear the object or the table (e.g. fingers that would have gone through a
-    flat object lying on the table, or a single view's hidden side). None otherwise."""
-    achieved = float(quality.root_distance_m)
-    if not math.isfinite(achieved) or abs(achieved - float(requested)) <= ROOT_DISTANCE_WARNING_M:
+    flat object lying on the table, or a single view's hidden side). The test reads the grasp's
+    own ``root_distance_error_m`` (measured against the requested distance). None otherwise."""
+    error, achieved = float(quality.root_distance_error_m), float(quality.root_distance_m)
+    if not math.isfinite(error) or error <= ROOT_DISTANCE_WARNING_M:
         return None
     return (f'root_distance_not_kept: the best grasp\'s wrist is {achieved:.3f} m from the object '
             f'against the requested {float(requested):.3f} m (moved to clear the object or the '
