@@ -95,6 +95,15 @@ dcgrasp:
     # object); also the inlier band of support_plane 'auto' (RANSAC). Accepted: number in
     # (0.0, 0.05] m.
     support_plane_threshold_m: 0.005
+    # Single views (a viewpoint and no normals): 'mirror' adds the plausible hidden back (the
+    # observed points mirrored about the object's centre plane) to the cloud the model and the
+    # refinement see; 'none': the observed surface only (core.pipeline.scene). Accepted: one
+    # of 'mirror', 'none'.
+    view_completion: 'mirror'
+    # The mirrored back is moved this much further from the sensor (a thicker,
+    # penetration-safe estimate; about twice the depth noise of a typical camera). Accepted:
+    # number in [0.0, 0.02] m.
+    view_completion_margin_m: 0.003
     # With a support plane, the best grasp is one whose hand and forearm stay at least this
     # high above the plane (table_clearance), when any does. Accepted: number in [-0.1, 0.1]
     # m.

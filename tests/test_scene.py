@@ -73,3 +73,59 @@ def test_node_viewpoint_modes():
         build_settings({'viewpoint_mode': 'camera'})
     with pytest.raises(ValueError, match='viewpoint'):
         build_settings({'viewpoint': [1.0, 2.0]})
+
+
+def front_of_a_can(rng, n=3000, radius=0.033, height=0.10, camera=(0.0, 0.0, 0.2)):
+    """A can standing on the table z = 0 at x = 0.5 m, what a camera at ``camera`` sees of it
+    (sigma 1.5 mm), and the full surface."""
+    a = rng.uniform(0.0, 2.0 * np.pi, 8 * n)
+    z = rng.uniform(0.0, height, 8 * n)
+    full = np.stack([0.5 + radius * np.cos(a), radius * np.sin(a), z], 1)
+    seen = ((np.asarray(camera) - full) * np.stack([np.cos(a), np.sin(a), 0 * a], 1)).sum(1) > 0
+    return full[seen][:n] + rng.normal(0.0, 0.0015, (n, 3)), full
+
+
+def test_complete_view_adds_the_hidden_back_and_keeps_the_observed_view():
+    from dataclasses import replace
+    import torch
+    from dcgrasp_ros.core.pipeline.scene import complete_view, scene_view
+    camera = np.array([0.0, 0.0, 0.2])
+    obs, _ = front_of_a_can(np.random.default_rng(0), camera=camera)
+    req = GraspRequest(viewpoint=camera, support_plane=[0.0, 0.0, 1.0, 0.0])
+    pts, nrm, scene = prepare_scene(obs, None, req, 0.005, 0)
+    out, out_n, done = complete_view(pts, nrm, scene, 0.003)
+    added = out[len(pts):]
+    assert done.completed_points == len(added) > 0.3 * len(pts)
+    np.testing.assert_array_equal(out[:len(pts)], pts)
+    assert (added[:, 0] > 0.5).mean() > 0.95                        # behind the can's axis
+    radial = np.linalg.norm(added[:, :2] - [0.5, 0.0], axis=1)
+    assert abs(np.median(radial) - 0.033) < 0.006, np.median(radial)
+    assert (((added - camera) * out_n[len(pts):]).sum(1) > 0).mean() > 0.95   # face away
+    # the metrics' view is the observed one, moved into the pipeline's centred frame
+    centre = 0.5 * (out.min(0) + out.max(0))
+    view = scene_view(done, torch.as_tensor(out - centre), centre, None)
+    np.testing.assert_allclose(view.points, pts - centre)
+    np.testing.assert_allclose(view.viewpoint, camera - centre)
+    # a complete cloud comes back as it is
+    same = complete_view(pts, nrm, replace(scene, single_view=False), 0.003)
+    assert same[0] is pts and same[2].rays is None
+
+
+def test_completion_keeps_the_root_distance_of_a_camera_side_grasp():
+    """Without the hidden back, fingers wrapping round the can lay behind its front shell and
+    looked deep inside: the refinement threw the hand back towards the camera (issue 13). With
+    the mirrored back the wrist keeps the requested 5 cm to the true can."""
+    from dcgrasp_ros.core.pipeline.config import PipelineConfig
+    from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspPipeline
+    camera = np.array([0.0, 0.0, 0.2])
+    obs, _ = front_of_a_can(np.random.default_rng(0), camera=camera)
+    req = GraspRequest(direction=(1.0, 0.0, -0.3), root_distance=0.05, num_samples=4, seed=1,
+                       viewpoint=camera, support_plane=[0.0, 0.0, 1.0, 0.0])
+    error = {}
+    for mode in ('none', 'mirror'):
+        res = GraspPipeline(PipelineConfig(view_completion=mode)).generate(obs, None, req)
+        true_r = np.linalg.norm(res.root[:, :2] - [0.5, 0.0], axis=1) - 0.033
+        error[mode] = float(np.median(np.abs(true_r - 0.05)))
+    assert error['mirror'] < 0.012 and error['none'] > 0.03, error
+    with pytest.raises(ValueError, match='view_completion'):
+        PipelineConfig(view_completion='convex_hull')

@@ -86,3 +86,47 @@ def test_input_validation():
         ViewRays(pts, pts[0])
     with pytest.raises(ValueError, match='thickness'):
         ViewRays(pts, VIEW, min_thickness_m=0.2, max_thickness_m=0.1)
+
+
+def cylinder_front(n=3000, seed=0):
+    """The front half of a cylinder (radius 3 cm, axis z through the origin) seen from +x, and
+    its outward normals."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-0.45 * np.pi, 0.45 * np.pi, n)
+    z = rng.uniform(-0.05, 0.05, n)
+    return (np.stack([0.03 * np.cos(a), 0.03 * np.sin(a), z], 1),
+            np.stack([np.cos(a), np.sin(a), np.zeros(n)], 1))
+
+
+def test_back_surface_completes_a_cylinder_seen_from_one_side():
+    """The mirrored front is the hidden half of the cylinder, normals outward; a margin moves
+    it further from the sensor (thicker, never thinner)."""
+    pts, nrm = cylinder_front()
+    rays = ViewRays(pts, VIEW, support_plane=[0.0, 0.0, 1.0, 0.06])
+    back, back_n = rays.back_surface(nrm)
+    assert len(back) > 0.5 * len(pts)
+    assert (back[:, 0] < 0.004).all()                                  # behind the axis
+    radial = np.linalg.norm(back[:, :2], axis=1)
+    assert abs(np.median(radial) - 0.03) < 0.003, np.median(radial)
+    assert ((back_n[:, :2] * back[:, :2]).sum(1) > 0).all()            # outward, away from +x
+    np.testing.assert_allclose(np.linalg.norm(back_n, axis=1), 1.0, atol=1e-9)
+    thick, _ = rays.back_surface(nrm, margin_m=0.003)
+    assert np.median(thick[:, 0]) < np.median(back[:, 0]) - 0.004     # 2 x 3 mm further back
+    with pytest.raises(ValueError, match='margin_m'):
+        rays.back_surface(nrm, margin_m=-0.001)
+
+
+def test_a_translated_view_answers_the_same_in_the_new_frame():
+    pts, _ = cylinder_front()
+    rays = ViewRays(pts, VIEW, support_plane=[0.0, 0.0, 1.0, 0.06])
+    t = np.array([0.1, -0.2, 0.3])
+    moved = rays.translated(t)
+    q = np.array([[0.2, 0.0, 0.0], [0.029, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.1],
+                  [-0.025, 0.0, -0.055], [0.0, 0.01, -0.07]])
+    for a, b in zip(rays.lookup(q), moved.lookup(q + t)):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(rays.hidden_depth(q), moved.hidden_depth(q + t), atol=1e-12)
+    np.testing.assert_allclose(moved.back_points, rays.back_points + t)
+    np.testing.assert_array_equal(rays.nearest_back(q), moved.nearest_back(q + t))
+    assert abs(moved.plane @ np.r_[q[0] + t, 1.0] - rays.plane @ np.r_[q[0], 1.0]) < 1e-12
+    np.testing.assert_array_equal(rays.points, pts)                  # the original unchanged

@@ -28,6 +28,8 @@ numpy, float64; the look-ups use a scipy k-d tree.
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 __all__ = ['ViewRays', 'centre_depth', 'FREE_MARGIN_M', 'MIN_THICKNESS_M', 'MAX_THICKNESS_M']
@@ -94,13 +96,52 @@ class ViewRays:
         self.mirror_normal = m                                          # (3,) unit
         self.mirror_offset = centre_depth(self, pts, m)                 # plane <p, m> = offset
         self.min_thickness_m, self.max_thickness_m = float(min_thickness_m), float(max_thickness_m)
-        depth_m = pts @ m
-        mirrored = pts + 2.0 * (self.mirror_offset - depth_m)[:, None] * m
-        keep = (depth_m < self.mirror_offset) & ~self.free(mirrored)
-        if self.plane is not None:
-            keep &= mirrored @ self.plane[:3] + self.plane[3] > FREE_MARGIN_M
+        mirrored, keep = self._mirror(0.0)
         self.back_points = mirrored[keep]                               # (M, 3) plausible back
         self._back_tree = cKDTree(self.back_points) if len(self.back_points) else None
+
+    def _mirror(self, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The observed points mirrored about the centre plane moved ``margin_m`` away from the
+        sensor, ``(P, 3)``, and which of them form the plausible back ``(P,)`` bool: points in
+        front of that plane whose image stays hidden (not in free space) and above the
+        table."""
+        m, off = self.mirror_normal, self.mirror_offset + float(margin_m)
+        depth_m = self.points @ m
+        mirrored = self.points + 2.0 * (off - depth_m)[:, None] * m
+        keep = (depth_m < off) & ~self.free(mirrored)
+        if self.plane is not None:
+            keep &= mirrored @ self.plane[:3] + self.plane[3] > FREE_MARGIN_M
+        return mirrored, keep
+
+    def back_surface(self, normals, margin_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The plausible hidden back of the object as an oriented cloud (the single-view
+        completion): the observed points with their outward ``normals (P, 3)`` mirrored about
+        the centre plane moved ``margin_m`` further from the sensor (a thicker, penetration-safe
+        estimate), those that stay hidden and above the table. -> ``(M, 3)`` points and ``(M,
+        3)`` normals (reflected too: a normal facing the sensor faces away from it)."""
+        nrm = np.asarray(normals, dtype=np.float64).reshape(self.points.shape)
+        if not 0.0 <= float(margin_m) <= self.max_thickness_m:
+            raise ValueError(f'margin_m={margin_m}: expected 0 <= margin <= {self.max_thickness_m} m')
+        mirrored, keep = self._mirror(margin_m)
+        m = self.mirror_normal
+        reflected = nrm - 2.0 * (nrm @ m)[:, None] * m
+        return mirrored[keep], reflected[keep]
+
+    def translated(self, offset) -> 'ViewRays':
+        """The same view in the frame translated by ``offset (3,)`` (every point ``p`` there is
+        ``p + offset``): points, viewpoint, table plane, centre plane and back points moved; the
+        image look-up is unchanged (it depends only on ``q - viewpoint``)."""
+        from scipy.spatial import cKDTree
+        t = np.asarray(offset, dtype=np.float64).reshape(3)
+        out = copy.copy(self)
+        out.points = self.points + t
+        out.viewpoint = self.viewpoint + t
+        if self.plane is not None:
+            out.plane = np.concatenate([self.plane[:3], [self.plane[3] - self.plane[:3] @ t]])
+        out.mirror_offset = self.mirror_offset + float(self.mirror_normal @ t)
+        out.back_points = self.back_points + t
+        out._back_tree = cKDTree(out.back_points) if len(out.back_points) else None
+        return out
 
     def _vertical(self, pts: np.ndarray, up) -> np.ndarray:
         """The image's vertical unit axis (3,): ``up`` (e.g. the table normal) in the image

@@ -21,7 +21,7 @@ from dcgrasp_ros.core.refinement.config import RefinementConfig
 
 __all__ = ['GraspRequest', 'PipelineConfig', 'DEFAULT_CHECKPOINT', 'NO_CHECKPOINT', 'ROOT_DISTANCE_RANGE',
            'SAMPLED_ROOT_DISTANCE_RANGE', 'MAX_ABS_BETA', 'MAX_SAMPLES', 'MIN_DIRECTION_NORM',
-           'SUPPORT_PLANE_AUTO', 'HAND_SIDES']
+           'SUPPORT_PLANE_AUTO', 'HAND_SIDES', 'VIEW_COMPLETIONS']
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 """The shipped diffusion checkpoint (used when ``PipelineConfig.checkpoint`` is None); the
@@ -36,9 +36,11 @@ MAX_SAMPLES = 64
 PRE_GRASP_RETREAT_RANGE = (0.0, 0.3)
 """Accepted pre-grasp retreat distances, metres (``PipelineConfig.pre_grasp_retreat_m``)."""
 SUPPORT_PLANE_AUTO = 'auto'
+"""``GraspRequest.support_plane`` value that asks for the plane to be detected."""
 HAND_SIDES = ('right', 'left')
 """Accepted ``GraspRequest.hand_side`` values."""
-"""``GraspRequest.support_plane`` value that asks for the plane to be detected."""
+VIEW_COMPLETIONS = ('mirror', 'none')
+"""Accepted ``PipelineConfig.view_completion`` values."""
 MIN_DIRECTION_NORM = 1e-9
 """A requested direction shorter than this is refused (it has no direction to normalise)."""
 
@@ -153,6 +155,14 @@ class PipelineConfig:
                                                description="""
         Support plane: points at most this high above it are the table (dropped from the
         object); also the inlier band of support_plane 'auto' (RANSAC).""")
+    view_completion: str = setting('mirror', choices=VIEW_COMPLETIONS, description="""
+        Single views (a viewpoint and no normals): 'mirror' adds the plausible hidden back (the
+        observed points mirrored about the object's centre plane) to the cloud the model and
+        the refinement see; 'none': the observed surface only (core.pipeline.scene).""")
+    view_completion_margin_m: float = setting(0.003, low=0.0, high=0.02, unit='m',
+                                              description="""
+        The mirrored back is moved this much further from the sensor (a thicker,
+        penetration-safe estimate; about twice the depth noise of a typical camera).""")
     min_table_clearance_m: float = setting(-0.005, low=-0.1, high=0.1, unit='m', description="""
         With a support plane, the best grasp is one whose hand and forearm stay at least this
         high above the plane (table_clearance), when any does.""")

@@ -65,6 +65,7 @@ from dcgrasp_ros.core.pipeline.selection import select_best
 from dcgrasp_ros.core.pipeline.scene import (
     NO_SCENE,
     Scene,
+    complete_view,
     direction_warning,
     prepare_scene,
     scene_view,
@@ -326,6 +327,9 @@ class GraspPipeline:
             points, normals, scene = prepare_scene(points, normals, request,
                                                    self.config.support_plane_threshold_m, seed,
                                                    self.config.max_points)
+            if self.config.view_completion == 'mirror':
+                points, normals, scene = complete_view(points, normals, scene,
+                                                       self.config.view_completion_margin_m)
         cloud = prepare_cloud(points, normals, self.config.max_points, seed, self.hand.dtype,
                               self.device)
         controls = draw_controls(request, seed, self.hand.dtype, self.device)

@@ -20,8 +20,18 @@ the pipeline behaves exactly as without this module):
   already, and the node's default viewpoint (the frame origin) would turn the far side of a
   complete cloud inside out.
 
+:func:`complete_view` (``PipelineConfig.view_completion = 'mirror'``, the default) adds the
+plausible hidden back to a single view's cloud: the observed points mirrored about the object's
+centre plane (``geometry.visibility.ViewRays.back_surface``), so that the model sees an
+object like the complete ones it was trained on, and the refinement's collision and root
+distance have a back to stop at (without it, fingers wrapping round to the hidden side lay
+behind the front shell, looked deep inside, and the collision threw the hand back towards the
+camera: single-view Pen 1 cm 8.0 -> 4.5 %, r-Dist 26.4 -> 21.1 mm; BENCHMARKS.md region
+single-view).
+
 :func:`scene_view` gives the refinement and the metrics what a single view tells about space
-(``geometry.visibility.ViewRays``: free space, the observed surface, unknown space behind it).
+(``geometry.visibility.ViewRays`` of the *observed* points: free space, the observed surface,
+unknown space behind it), so that contacts on the completed back still count as unobserved.
 
 :func:`table_clearances` measures every grasp (hand vertices and a forearm capsule of
 ``RefinementConfig.forearm_length_m`` / ``forearm_radius_m`` behind the wrist, see
@@ -30,7 +40,7 @@ direction can only be reached through the table.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -46,7 +56,7 @@ from dcgrasp_ros.core.geometry.plane import (
 from dcgrasp_ros.core.geometry.visibility import ViewRays
 from dcgrasp_ros.core.pipeline.preprocess import presample
 
-__all__ = ['Scene', 'prepare_scene', 'orient_towards', 'view_normals', 'table_clearances', 'direction_warning',
+__all__ = ['Scene', 'prepare_scene', 'complete_view', 'orient_towards', 'view_normals', 'table_clearances', 'direction_warning',
            'shift_plane', 'scene_view', 'NO_SCENE', 'SUPPORT_PLANE_MODES']
 
 SUPPORT_PLANE_MODES = ('none', 'given', 'auto')
@@ -64,6 +74,8 @@ class Scene:
     dropped_points: int = 0                      # points removed as the table
     warnings: tuple[str, ...] = ()
     single_view: bool = False                    # a view: normals estimated from the viewpoint
+    rays: ViewRays | None = None                 # the observed view (caller's frame), when completed
+    completed_points: int = 0                    # plausible back points added (complete_view)
 
 
 NO_SCENE = Scene()
@@ -141,13 +153,31 @@ def prepare_scene(points, normals, request, threshold_m: float, seed: int,
     return pts, nrm, scene
 
 
+def complete_view(points: np.ndarray, normals: np.ndarray, scene: Scene,
+                  margin_m: float) -> tuple[np.ndarray, np.ndarray, Scene]:
+    """A single view's cloud ``points, normals (P, 3)`` (caller's frame, normals facing the
+    sensor) with its plausible hidden back appended (``ViewRays.back_surface`` with
+    ``margin_m``) -> ``(points (P + M, 3), normals (P + M, 3), scene)``, the scene keeping the
+    observed view (``Scene.rays``, for :func:`scene_view`) and ``M``. A complete cloud (not
+    ``scene.single_view``) comes back as it is."""
+    if not scene.single_view or scene.viewpoint is None:
+        return points, normals, scene
+    rays = ViewRays(points, scene.viewpoint, support_plane=scene.plane)
+    back, back_normals = rays.back_surface(normals, margin_m)
+    return (np.concatenate([points, back]), np.concatenate([normals, back_normals]),
+            replace(scene, rays=rays, completed_points=int(back.shape[0])))
+
+
 def scene_view(scene: Scene, points: Tensor, centre: np.ndarray, plane: np.ndarray | None):
-    """The ``geometry.visibility.ViewRays`` of a single view (the pipeline's cloud ``points
-    (P, 3)``, centred at ``centre``, and the viewpoint moved into that frame; ``plane`` the
-    support plane in it or None), or None for a complete cloud: no viewpoint, or normals given
-    by the caller (a fused or complete model: its back was observed too)."""
+    """The ``geometry.visibility.ViewRays`` of a single view in the pipeline's frame (centred
+    at ``centre``; ``plane`` the support plane in it or None): the observed view of
+    :func:`complete_view` moved there, else that of the cloud ``points (P, 3)``; None for a
+    complete cloud: no viewpoint, or normals given by the caller (a fused or complete model:
+    its back was observed too)."""
     if scene.viewpoint is None or not scene.single_view:
         return None
+    if scene.rays is not None:
+        return scene.rays.translated(-np.asarray(centre, dtype=np.float64))
     return ViewRays(points.detach().cpu().double().numpy(), scene.viewpoint - centre,
                     support_plane=plane)
 
