@@ -23,6 +23,10 @@ beside the silhouette is free all the way.
   5 mm outside on a face-on slab or a sphere seen from above: the estimate errs on the thick,
   penetration-safe side). The mirrored observed points that stay hidden and above the table
   are kept as ``back_points``, the plausible back surface (the wrist's distance to it).
+* :meth:`ViewRays.back_surface` gives that back as an oriented cloud (normals reflected too),
+  optionally moved further from the sensor: the single-view completion of
+  ``pipeline.scene.complete_view``. :meth:`ViewRays.translated` moves a view into another frame
+  (the pipeline's centred one) without looking anything up again.
 
 numpy, float64; the look-ups use a scipy k-d tree.
 """
