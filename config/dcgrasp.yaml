@@ -104,6 +104,10 @@ dcgrasp:
     # penetration-safe estimate; about twice the depth noise of a typical camera). Accepted:
     # number in [0.0, 0.02] m.
     view_completion_margin_m: 0.003
+    # With a support plane: draw this many times num_samples candidates and refine the
+    # num_samples whose hand and forearm reach least below the plane, then least deep into the
+    # object (1: off; sampling time grows with it). Accepted: integer in [1, 8].
+    candidate_pool: 2
     # With a support plane, the best grasp is one whose hand and forearm stay at least this
     # high above the plane (table_clearance), when any does. Accepted: number in [-0.1, 0.1]
     # m.

@@ -99,3 +99,46 @@ def test_shipped_weights_give_a_diffusion_source():
     # update_config reaches the source
     p.update_config(PipelineConfig(refinement=RefinementConfig(iterations=5), ddim_steps=3))
     assert p.source.config.ddim_steps == 3
+
+
+class Fixed:
+    """A CandidateSource whose candidates are given: it records how many it was asked for."""
+
+    name = 'fixed'
+
+    def __init__(self, cand, config):
+        self.cand, self.config, self.asked = cand, config, []
+
+    def candidates(self, cloud, controls, generator, progress=None):
+        n = controls.direction.shape[0]
+        self.asked.append(n)
+        c = self.cand
+        return Candidates(c.translation[:n], c.pose[:n], c.target_profile[:n])
+
+
+def test_the_pool_refines_the_candidates_above_the_table_and_least_deep(pipe):
+    """Six candidates, three asked for: 0 and 2 reach through the table, 1 lies in the
+    object; with pool 2 the clear, shallow 3, 4, 5 are chosen (in their order); pool 1 or no
+    plane: the first three as they come."""
+    from dcgrasp_ros.core.pipeline.candidates import pooled_candidates
+    pts, nrm, req, cloud, controls = _inputs(pipe, n=3)
+    hand = pipe.hand
+    place = PlacementCandidates(hand, pipe.config).candidates(cloud, controls, torch.Generator())
+    t = torch.cat([place.translation, place.translation]).clone()             # (6, 3)
+    pose = torch.cat([place.pose, place.pose])
+    shape = controls.shape.repeat(2, 1)
+    t[[0, 2], 2] -= 0.6                                                      # through the table
+    with torch.no_grad():
+        t[1] -= hand(t[1:2], pose[1:2], shape[1:2]).vertices[0].mean(0)      # in the sphere
+    src = Fixed(Candidates(t, pose, torch.cat([place.target_profile] * 2)), pipe.config)
+    plane = np.array([0.0, 0.0, 1.0, 0.45])                                  # z = -0.45
+    rc = pipe.config.refinement
+    got = pooled_candidates(src, hand, cloud, controls, torch.Generator(), plane, 2, -0.005,
+                            rc.forearm_length_m, 0.0, rc.tau_col)
+    assert src.asked == [6]
+    np.testing.assert_allclose(got.translation.numpy(), t[[3, 4, 5]].numpy())
+    for pool, p in ((1, plane), (2, None)):
+        same = pooled_candidates(src, hand, cloud, controls, torch.Generator(), p, pool, -0.005,
+                                 rc.forearm_length_m, 0.0, rc.tau_col)
+        np.testing.assert_allclose(same.translation.numpy(), t[:3].numpy())
+    assert src.asked == [6, 3, 3]

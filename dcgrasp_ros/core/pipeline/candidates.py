@@ -8,10 +8,17 @@ Distance Profiles, in the object-centric frame.
   ``D_hat = max(D_placed - placement_contact_offset_m, 0)``.
 
 Both follow :class:`CandidateSource`; the pipeline refines whatever a source gives.
+
+:func:`pooled_candidates` (``PipelineConfig.candidate_pool``, requests with a support plane):
+the source draws ``pool x N`` candidates and the N whose hand and forearm reach least below the
+plane, then least deep into the object, are refined. The model knows nothing of the table, so
+many of its candidates put fingers through it, and the refinement then had to lift the whole
+hand (single-view protocol, pool 2: Pen 5 mm 19.1 -> 13.7 %, r-Dist 21.1 -> 17.3 mm, F-Con
+97.4 -> 98.1 %; BENCHMARKS.md region single-view).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -28,6 +35,8 @@ from dcgrasp_ros.core.hand.placement import place_hand
 from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.pipeline.config import PipelineConfig
 from dcgrasp_ros.core.pipeline.preprocess import Controls, ObjectCloud
+from dcgrasp_ros.core.pipeline.scene import table_clearances
+from dcgrasp_ros.core.refinement.energy import penetration_depth
 
 DP_POINTS = 512
 """Object points the Distance-Profile guidance energy measures against (an even stride)."""
@@ -188,3 +197,33 @@ class DiffusionCandidates:
             target = contact_target(hand, trans, pose, controls.shape, cloud,
                                     cfg.placement_contact_offset_m)
         return Candidates(translation=trans, pose=pose, target_profile=target)
+
+
+def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, controls: Controls,
+                      generator: torch.Generator, plane, pool: int, min_clearance_m: float,
+                      forearm_length_m: float, forearm_radius_m: float, tau_col: float,
+                      progress: ProgressFn | None = None) -> Candidates:
+    """N candidates for ``controls`` chosen from ``pool x N`` of ``source``: ranked by how far
+    hand and forearm reach below ``plane`` (the centred frame's ``[n, d]``; ``max(min_clearance_m
+    - clearance, 0)``, to 0.1 mm), then by the deepest hand vertex in the object (nearest-point
+    signed distance to ``cloud``; depths up to ``tau_col``, which the refinement tolerates,
+    tie), stable. ``pool`` 1 or no plane: the source's N as they are."""
+    if pool <= 1 or plane is None:
+        return source.candidates(cloud, controls, generator, progress)
+    n = controls.direction.shape[0]
+    big = replace(controls, direction=controls.direction.repeat(pool, 1),
+                  root_distance=controls.root_distance.repeat(pool),
+                  shape=controls.shape.repeat(pool, 1))
+    cand = source.candidates(cloud, big, generator, progress)
+    with torch.no_grad():
+        out = hand(cand.translation, cand.pose, big.shape)
+        clear = table_clearances(out.vertices, out.joints, plane, forearm_length_m,
+                                 forearm_radius_m)                            # (pool N,) m
+        depth = penetration_depth(out.vertices, cloud.points, cloud.normals)  # (pool N,) m
+    below = torch.round((min_clearance_m - clear).clamp_min(0.0) * 1e4)      # 0.1 mm steps
+    below = torch.nan_to_num(below, nan=float('inf'))
+    depth = torch.round(depth.clamp_min(tau_col) * 1e4)
+    order = sorted(range(pool * n), key=lambda i: (float(below[i]), float(depth[i]), i))[:n]
+    idx = torch.as_tensor(order, dtype=torch.long, device=cand.translation.device)
+    return Candidates(translation=cand.translation[idx], pose=cand.pose[idx],
+                      target_profile=cand.target_profile[idx])

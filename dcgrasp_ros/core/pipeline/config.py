@@ -163,6 +163,10 @@ class PipelineConfig:
                                               description="""
         The mirrored back is moved this much further from the sensor (a thicker,
         penetration-safe estimate; about twice the depth noise of a typical camera).""")
+    candidate_pool: int = setting(2, low=1, high=8, description="""
+        With a support plane: draw this many times num_samples candidates and refine the
+        num_samples whose hand and forearm reach least below the plane, then least deep into
+        the object (1: off; sampling time grows with it).""")
     min_table_clearance_m: float = setting(-0.005, low=-0.1, high=0.1, unit='m', description="""
         With a support plane, the best grasp is one whose hand and forearm stay at least this
         high above the plane (table_clearance), when any does.""")

@@ -48,6 +48,7 @@ from dcgrasp_ros.core.pipeline.candidates import (
     CandidateSource,
     DiffusionCandidates,
     PlacementCandidates,
+    pooled_candidates,
 )
 from dcgrasp_ros.core.pipeline.config import (
     DEFAULT_CHECKPOINT,
@@ -337,9 +338,12 @@ class GraspPipeline:
         gen = torch.Generator().manual_seed(seed)
         t_pre = time.perf_counter()
         notify(progress, 'sampling', 0.0)
-        cand = self.source.candidates(cloud, controls, gen, progress)
-        t_samp = time.perf_counter()
         rcfg = self._refinement_config(refine_iterations)
+        cand = pooled_candidates(self.source, self.hand, cloud, controls, gen, plane,
+                                 self.config.candidate_pool, self.config.min_table_clearance_m,
+                                 rcfg.forearm_length_m, rcfg.forearm_radius_m, rcfg.tau_col,
+                                 progress)
+        t_samp = time.perf_counter()
         view = scene_view(scene, cloud.points, cloud.centre, plane)       # None: complete cloud
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
                      controls.root_distance, cloud.points, cloud.normals, config=rcfg,
