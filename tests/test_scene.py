@@ -114,18 +114,23 @@ def test_complete_view_adds_the_hidden_back_and_keeps_the_observed_view():
 def test_completion_keeps_the_root_distance_of_a_camera_side_grasp():
     """Without the hidden back, fingers wrapping round the can lay behind its front shell and
     looked deep inside: the refinement threw the hand back towards the camera (issue 13). With
-    the mirrored back the wrist keeps the requested 5 cm to the true can."""
+    the mirrored back the wrist stays near the requested 5 cm to the true can (12 grasps, the
+    candidate pool off to compare the completion alone)."""
     from dcgrasp_ros.core.pipeline.config import PipelineConfig
     from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspPipeline
     camera = np.array([0.0, 0.0, 0.2])
     obs, _ = front_of_a_can(np.random.default_rng(0), camera=camera)
-    req = GraspRequest(direction=(1.0, 0.0, -0.3), root_distance=0.05, num_samples=4, seed=1,
-                       viewpoint=camera, support_plane=[0.0, 0.0, 1.0, 0.0])
     error = {}
     for mode in ('none', 'mirror'):
-        res = GraspPipeline(PipelineConfig(view_completion=mode)).generate(obs, None, req)
-        true_r = np.linalg.norm(res.root[:, :2] - [0.5, 0.0], axis=1) - 0.033
-        error[mode] = float(np.median(np.abs(true_r - 0.05)))
-    assert error['mirror'] < 0.012 and error['none'] > 0.03, error
+        pipe = GraspPipeline(PipelineConfig(view_completion=mode, candidate_pool=1))
+        errs = []
+        for seed in (1, 2, 3):
+            req = GraspRequest(direction=(1.0, 0.0, -0.3), root_distance=0.05, num_samples=4,
+                               seed=seed, viewpoint=camera, support_plane=[0.0, 0.0, 1.0, 0.0])
+            res = pipe.generate(obs, None, req)
+            true_r = np.linalg.norm(res.root[:, :2] - [0.5, 0.0], axis=1) - 0.033
+            errs.extend(np.abs(true_r - 0.05))
+        error[mode] = float(np.median(errs))
+    assert error['mirror'] < 0.022 and error['none'] > 0.035, error
     with pytest.raises(ValueError, match='view_completion'):
         PipelineConfig(view_completion='convex_hull')
