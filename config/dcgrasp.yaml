@@ -108,6 +108,14 @@ dcgrasp:
     # num_samples whose hand and forearm reach least below the plane, then least deep into the
     # object (1: off; sampling time grows with it). Accepted: integer in [1, 8].
     candidate_pool: 2
+    # Which requests draw the candidate pool: 'support_plane' (default, those with a table) or
+    # 'all' (complete clouds too; measured as an option for issue 14, not the default).
+    # Accepted: one of 'support_plane', 'all'.
+    candidate_pool_scope: 'support_plane'
+    # After the table, the pool prefers: 'depth' the least deep candidates; 'wrench' those not
+    # deeper than 1 cm, then the most stable intended contacts (Ferrari-Canny epsilon).
+    # Accepted: one of 'depth', 'wrench'.
+    candidate_pool_rank: 'depth'
     # With a support plane, the best grasp is one whose hand and forearm stay at least this
     # high above the plane (table_clearance), when any does. Accepted: number in [-0.1, 0.1]
     # m.

@@ -38,6 +38,29 @@ def peer_config(scales, samples: int, with_baseline: bool):
                    expensive_per_request=cfg.samples_per_request, time_budget_s=None), with_baseline
 
 
+def parse_sets(items) -> tuple:
+    """``--set FIELD=VALUE`` items -> ((field, value), ...): ints and floats parsed, the rest
+    text (the PipelineConfig validates them)."""
+    from dataclasses import fields
+    from dcgrasp_ros.core.pipeline.config import PipelineConfig
+    known = {f.name for f in fields(PipelineConfig)} - {'refinement'}
+    out = []
+    for item in items:
+        field, sep, text = item.partition('=')
+        field = field.strip()
+        if not sep or field not in known:
+            raise SystemExit(f'--set {item!r}: expected FIELD=VALUE with FIELD one of '
+                             f'{", ".join(sorted(known))}')
+        for kind in (int, float):
+            try:
+                value = kind(text)
+                break
+            except ValueError:
+                value = text
+        out.append((field, value))
+    return tuple(out)
+
+
 def summary(result: dict) -> dict:
     """The small JSON kept under docs/benchmark: provenance and the peers table's numbers."""
     q = result.get('quality') or {}
@@ -83,11 +106,15 @@ def main(argv=None) -> int:
     p.add_argument('--summary', default=None, help='small JSON of the results (docs/benchmark/...)')
     p.add_argument('--benchmarks-md', default=None, help='BENCHMARKS.md: rewrite its region "peers"')
     p.add_argument('--report-only', default=None, metavar='JSON', help='only regenerate from this JSON')
+    p.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
+                   help='a PipelineConfig field for this run, e.g. candidate_pool_scope=all '
+                        '(repeatable; numbers are parsed, the rest is text)')
     args = p.parse_args(argv)
     if args.report_only:
         report(Path(args.report_only), args.benchmarks_md, args.summary)
         return 0
     cfg, with_baseline = peer_config(args.scales, args.samples, not args.no_baseline)
+    cfg = replace(cfg, pipeline_overrides=tuple(cfg.pipeline_overrides) + parse_sets(args.set))
     runner = BenchmarkRunner(cfg, checkpoint=args.checkpoint,
                              baseline_checkpoint=args.baseline_checkpoint, out_dir=args.out,
                              progress=False,

@@ -142,3 +142,35 @@ def test_the_pool_refines_the_candidates_above_the_table_and_least_deep(pipe):
                                  rc.forearm_length_m, 0.0, rc.tau_col)
         np.testing.assert_allclose(same.translation.numpy(), t[:3].numpy())
     assert src.asked == [6, 3, 3]
+
+
+def test_the_pool_of_complete_clouds_and_the_wrench_ranking(pipe):
+    """scope 'all' pools without a plane too. rank 'wrench': a candidate more than 1 cm deep goes
+    last, and one with no intended contact (its target profile nowhere below 1 cm: epsilon -1)
+    after those whose intended contacts hold."""
+    from dcgrasp_ros.core.pipeline.candidates import pooled_candidates
+    pts, nrm, req, cloud, controls = _inputs(pipe, n=2)
+    hand = pipe.hand
+    place = PlacementCandidates(hand, pipe.config).candidates(cloud, controls, torch.Generator())
+    t = torch.cat([place.translation, place.translation]).clone()             # (4, 3)
+    pose = torch.cat([place.pose, place.pose])
+    shape = controls.shape.repeat(2, 1)
+    with torch.no_grad():
+        t[0] -= hand(t[:1], pose[:1], shape[:1]).vertices[0].mean(0)          # deep in the sphere
+    target = torch.cat([place.target_profile] * 2).clone()
+    target[1] = 0.05                                                        # no intended contact
+    target[2:] = 0.0                                                        # every vertex a contact
+    src = Fixed(Candidates(t, pose, target), pipe.config)
+    rc = pipe.config.refinement
+    args = (src, hand, cloud, controls, torch.Generator(), None, 2, -0.005, rc.forearm_length_m,
+            0.0, rc.tau_col)
+    untouched = pooled_candidates(*args)                                    # support_plane scope
+    np.testing.assert_allclose(untouched.translation.numpy(), t[:2].numpy())
+    got = pooled_candidates(*args, scope='all', rank='wrench')
+    assert src.asked == [2, 4]
+    assert bool((got.target_profile == 0.0).all())                           # 2 and 3 kept
+    deep_first = pooled_candidates(*args, scope='all', rank='depth')
+    assert tuple(np.round(t[0].numpy(), 9)) not in {tuple(np.round(x, 9)) for x in
+                                                     deep_first.translation.numpy()}
+    with pytest.raises(ValueError, match='scope'):
+        pooled_candidates(*args, scope='everything')

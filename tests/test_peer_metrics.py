@@ -172,3 +172,17 @@ def test_summaries_medians_and_the_peers_table():
     ours = next(line for line in text.splitlines() if line.startswith('| Ours (GE-opt)'))
     assert '| 1.00 (0.00) | 0.50 (0.00) | 100.00 (0.00) | 4.00 (3.56) | 2.00 | 33.33 (0.00) | 3 |' in ours
     assert '| GrabNet | published | 15.50 | n/a | n/a | 2.34 |' in text
+
+
+def test_bench_peer_metrics_set_parses_pipeline_fields():
+    """``--set FIELD=VALUE``: numbers parsed, text kept, unknown fields refused by name."""
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parent.parent / 'scripts' / 'bench_peer_metrics.py'
+    spec = importlib.util.spec_from_file_location('bench_peer_metrics', path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.parse_sets(['candidate_pool_scope=all', 'candidate_pool=3', 'eta=0.5']) == (
+        ('candidate_pool_scope', 'all'), ('candidate_pool', 3), ('eta', 0.5))
+    with pytest.raises(SystemExit, match='candidate_pool_scope'):
+        mod.parse_sets(['candidate_pool_scop=all'])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcgrasp_ros.core.data.wrench import (friction_cone_edges, sphere_directions, wrench_quality,
+from dcgrasp_ros.core.metrics.wrench import (friction_cone_edges, sphere_directions, wrench_quality,
                                           wrench_residual)
 
 

@@ -44,7 +44,7 @@ from dcgrasp_ros.core.common.constants import NUM_BETAS
 from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d
 from dcgrasp_ros.core.data.grasp_types import GRASP_TYPES, STABLE_TYPES
 from dcgrasp_ros.core.data.proxies import HandProxies, capsule_distance
-from dcgrasp_ros.core.data.wrench import wrench_quality, wrench_residual
+from dcgrasp_ros.core.metrics.wrench import wrench_quality, wrench_residual
 from dcgrasp_ros.core.geometry import ObjectSDF
 from dcgrasp_ros.core.hand.model import hand_direction
 from dcgrasp_ros.core.hand.placement import place_hand

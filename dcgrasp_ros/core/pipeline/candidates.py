@@ -14,7 +14,10 @@ the source draws ``pool x N`` candidates and the N whose hand and forearm reach 
 plane, then least deep into the object, are refined. The model knows nothing of the table, so
 many of its candidates put fingers through it, and the refinement then had to lift the whole
 hand (single-view protocol, pool 2: Pen 5 mm 19.1 -> 13.7 %, r-Dist 21.1 -> 17.3 mm, F-Con
-97.4 -> 98.1 %; BENCHMARKS.md region single-view).
+97.4 -> 98.1 %; BENCHMARKS.md region single-view). Options, not the defaults
+(``candidate_pool_scope = 'all'``, ``candidate_pool_rank = 'wrench'``): pool complete clouds
+too, and rank by the stability of the intended contacts (BENCHMARKS.md, "Candidate pool on
+complete clouds").
 """
 from __future__ import annotations
 
@@ -33,10 +36,12 @@ from dcgrasp_ros.core.diffusion.sampler import DiffusionSampler
 from dcgrasp_ros.core.geometry.bps import BasisPointSet
 from dcgrasp_ros.core.hand.placement import place_hand
 from dcgrasp_ros.core.hand.skin import SubsetSkin
-from dcgrasp_ros.core.pipeline.config import PipelineConfig
+from dcgrasp_ros.core.metrics.wrench import wrench_quality
+from dcgrasp_ros.core.pipeline.config import POOL_RANKS, POOL_SCOPES, PipelineConfig
 from dcgrasp_ros.core.pipeline.preprocess import Controls, ObjectCloud
 from dcgrasp_ros.core.pipeline.scene import table_clearances
 from dcgrasp_ros.core.refinement.energy import penetration_depth
+from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 
 DP_POINTS = 512
 """Object points the Distance-Profile guidance energy measures against (an even stride)."""
@@ -199,16 +204,29 @@ class DiffusionCandidates:
         return Candidates(translation=trans, pose=pose, target_profile=target)
 
 
+WRENCH_RANK_MAX_DEPTH_M = 0.01
+"""The ``wrench`` ranking puts candidates deeper than this in the object last."""
+
+
 def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, controls: Controls,
                       generator: torch.Generator, plane, pool: int, min_clearance_m: float,
                       forearm_length_m: float, forearm_radius_m: float, tau_col: float,
-                      progress: ProgressFn | None = None) -> Candidates:
-    """N candidates for ``controls`` chosen from ``pool x N`` of ``source``: ranked by how far
-    hand and forearm reach below ``plane`` (the centred frame's ``[n, d]``; ``max(min_clearance_m
-    - clearance, 0)``, to 0.1 mm), then by the deepest hand vertex in the object (nearest-point
-    signed distance to ``cloud``; depths up to ``tau_col``, which the refinement tolerates,
-    tie), stable. ``pool`` 1 or no plane: the source's N as they are."""
-    if pool <= 1 or plane is None:
+                      progress: ProgressFn | None = None, *, scope: str = 'support_plane',
+                      rank: str = 'depth', contact_target_m: float = 0.01) -> Candidates:
+    """N candidates for ``controls`` chosen from ``pool x N`` of ``source``, stable order.
+
+    With ``plane`` (the centred frame's ``[n, d]``) first by how far hand and forearm reach
+    below it (``max(min_clearance_m - clearance, 0)``, to 0.1 mm); then, ``rank='depth'``, by
+    the deepest hand vertex in the object (nearest-point signed distance to ``cloud``; depths
+    up to ``tau_col``, which the refinement tolerates, tie), or ``rank='wrench'``: candidates
+    deeper than ``WRENCH_RANK_MAX_DEPTH_M`` last, then the largest Ferrari-Canny epsilon
+    (``metrics.wrench.wrench_quality``) of the intended contacts (profile vertices whose target
+    distance is below ``contact_target_m``, at their nearest object point with its normal).
+    ``pool`` 1, or no plane with ``scope='support_plane'``: the source's N as they are."""
+    if scope not in POOL_SCOPES or rank not in POOL_RANKS:
+        raise ValueError(f'candidate pool: scope {scope!r} (accepted: {POOL_SCOPES}), rank '
+                         f'{rank!r} (accepted: {POOL_RANKS})')
+    if pool <= 1 or (plane is None and scope == 'support_plane'):
         return source.candidates(cloud, controls, generator, progress)
     n = controls.direction.shape[0]
     big = replace(controls, direction=controls.direction.repeat(pool, 1),
@@ -217,13 +235,36 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
     cand = source.candidates(cloud, big, generator, progress)
     with torch.no_grad():
         out = hand(cand.translation, cand.pose, big.shape)
-        clear = table_clearances(out.vertices, out.joints, plane, forearm_length_m,
-                                 forearm_radius_m)                            # (pool N,) m
         depth = penetration_depth(out.vertices, cloud.points, cloud.normals)  # (pool N,) m
-    below = torch.round((min_clearance_m - clear).clamp_min(0.0) * 1e4)      # 0.1 mm steps
-    below = torch.nan_to_num(below, nan=float('inf'))
-    depth = torch.round(depth.clamp_min(tau_col) * 1e4)
-    order = sorted(range(pool * n), key=lambda i: (float(below[i]), float(depth[i]), i))[:n]
+        if plane is None:
+            below = torch.zeros_like(depth)
+        else:
+            clear = table_clearances(out.vertices, out.joints, plane, forearm_length_m,
+                                     forearm_radius_m)                        # (pool N,) m
+            below = torch.round((min_clearance_m - clear).clamp_min(0.0) * 1e4)  # 0.1 mm
+            below = torch.nan_to_num(below, nan=float('inf'))
+        if rank == 'wrench':
+            second = torch.stack([(depth > WRENCH_RANK_MAX_DEPTH_M).to(depth.dtype),
+                                  -_contact_quality(hand, out.vertices, cand.target_profile,
+                                                    cloud, contact_target_m)], 1)
+        else:
+            second = torch.round(depth.clamp_min(tau_col) * 1e4)[:, None]
+    keys = torch.cat([below[:, None], second], 1).tolist()
+    order = sorted(range(pool * n), key=lambda i: (*keys[i], i))[:n]
     idx = torch.as_tensor(order, dtype=torch.long, device=cand.translation.device)
     return Candidates(translation=cand.translation[idx], pose=cand.pose[idx],
                       target_profile=cand.target_profile[idx])
+
+
+def _contact_quality(hand, vertices: Tensor, target_profile: Tensor, cloud: ObjectCloud,
+                     contact_target_m: float) -> Tensor:
+    """(B,) epsilon quality of the intended contacts of posed hands ``vertices (B, S, 3)``: the
+    profile vertices with ``target_profile < contact_target_m`` projected to their nearest
+    object point, with its normal; the torque about the cloud's centre (the origin of the
+    centred frame) scaled by its radius."""
+    pv = vertices[:, hand.profile_vertex_ids]                                 # (B, k, 3)
+    nn = NearestNeighbours(cloud.points).to_object(pv, 1)[..., 0]             # (B, k)
+    rho = max(float(cloud.points.norm(dim=1).max()), 1e-3)
+    origin = torch.zeros(3, dtype=torch.float64, device=pv.device)
+    return wrench_quality(cloud.points[nn].double(), cloud.normals[nn].double(),
+                          target_profile < contact_target_m, origin, rho).to(vertices.dtype)

@@ -21,7 +21,7 @@ from dcgrasp_ros.core.refinement.config import RefinementConfig
 
 __all__ = ['GraspRequest', 'PipelineConfig', 'DEFAULT_CHECKPOINT', 'NO_CHECKPOINT', 'ROOT_DISTANCE_RANGE',
            'SAMPLED_ROOT_DISTANCE_RANGE', 'MAX_ABS_BETA', 'MAX_SAMPLES', 'MIN_DIRECTION_NORM',
-           'SUPPORT_PLANE_AUTO', 'HAND_SIDES', 'VIEW_COMPLETIONS']
+           'SUPPORT_PLANE_AUTO', 'HAND_SIDES', 'VIEW_COMPLETIONS', 'POOL_SCOPES', 'POOL_RANKS']
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 """The shipped diffusion checkpoint (used when ``PipelineConfig.checkpoint`` is None); the
@@ -41,6 +41,10 @@ HAND_SIDES = ('right', 'left')
 """Accepted ``GraspRequest.hand_side`` values."""
 VIEW_COMPLETIONS = ('mirror', 'none')
 """Accepted ``PipelineConfig.view_completion`` values."""
+POOL_SCOPES = ('support_plane', 'all')
+"""``PipelineConfig.candidate_pool_scope``: pool only requests with a support plane, or all."""
+POOL_RANKS = ('depth', 'wrench')
+"""``PipelineConfig.candidate_pool_rank``: how the pool orders candidates after the table."""
 MIN_DIRECTION_NORM = 1e-9
 """A requested direction shorter than this is refused (it has no direction to normalise)."""
 
@@ -167,6 +171,13 @@ class PipelineConfig:
         With a support plane: draw this many times num_samples candidates and refine the
         num_samples whose hand and forearm reach least below the plane, then least deep into
         the object (1: off; sampling time grows with it).""")
+    candidate_pool_scope: str = setting('support_plane', choices=POOL_SCOPES,
+                                        description="""
+        Which requests draw the candidate pool: 'support_plane' (default, those with a table)
+        or 'all' (complete clouds too; measured as an option for issue 14, not the default).""")
+    candidate_pool_rank: str = setting('depth', choices=POOL_RANKS, description="""
+        After the table, the pool prefers: 'depth' the least deep candidates; 'wrench' those
+        not deeper than 1 cm, then the most stable intended contacts (Ferrari-Canny epsilon).""")
     min_table_clearance_m: float = setting(-0.005, low=-0.1, high=0.1, unit='m', description="""
         With a support plane, the best grasp is one whose hand and forearm stay at least this
         high above the plane (table_clearance), when any does.""")

@@ -342,7 +342,9 @@ class GraspPipeline:
         cand = pooled_candidates(self.source, self.hand, cloud, controls, gen, plane,
                                  self.config.candidate_pool, self.config.min_table_clearance_m,
                                  rcfg.forearm_length_m, rcfg.forearm_radius_m, rcfg.tau_col,
-                                 progress)
+                                 progress, scope=self.config.candidate_pool_scope,
+                                 rank=self.config.candidate_pool_rank,
+                                 contact_target_m=rcfg.contact_target_m)
         t_samp = time.perf_counter()
         view = scene_view(scene, cloud.points, cloud.centre, plane)       # None: complete cloud
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
