@@ -116,20 +116,29 @@ class Fixed:
         return Candidates(c.translation[:n], c.pose[:n], c.target_profile[:n])
 
 
+def _doubled(pipe, n: int, deep: int):
+    """(cloud, controls, placement candidates, translations (2n, 3), poses (2n, 16, 3)): the n
+    placement candidates of ``_inputs`` twice, candidate ``deep`` moved into the sphere (its
+    vertex mean at the sphere's centre)."""
+    _, _, _, cloud, controls = _inputs(pipe, n=n)
+    place = PlacementCandidates(pipe.hand, pipe.config).candidates(cloud, controls,
+                                                                   torch.Generator())
+    t = torch.cat([place.translation, place.translation]).clone()
+    pose = torch.cat([place.pose, place.pose])
+    with torch.no_grad():
+        t[deep] -= pipe.hand(t[deep:deep + 1], pose[deep:deep + 1],
+                             controls.shape[:1]).vertices[0].mean(0)
+    return cloud, controls, place, t, pose
+
+
 def test_the_pool_refines_the_candidates_above_the_table_and_least_deep(pipe):
     """Six candidates, three asked for: 0 and 2 reach through the table, 1 lies in the
     object; with pool 2 the clear, shallow 3, 4, 5 are chosen (in their order); pool 1 or no
     plane: the first three as they come."""
     from dcgrasp_ros.core.pipeline.candidates import pooled_candidates
-    pts, nrm, req, cloud, controls = _inputs(pipe, n=3)
+    cloud, controls, place, t, pose = _doubled(pipe, 3, deep=1)              # (6, 3) translations
     hand = pipe.hand
-    place = PlacementCandidates(hand, pipe.config).candidates(cloud, controls, torch.Generator())
-    t = torch.cat([place.translation, place.translation]).clone()             # (6, 3)
-    pose = torch.cat([place.pose, place.pose])
-    shape = controls.shape.repeat(2, 1)
     t[[0, 2], 2] -= 0.6                                                      # through the table
-    with torch.no_grad():
-        t[1] -= hand(t[1:2], pose[1:2], shape[1:2]).vertices[0].mean(0)      # in the sphere
     src = Fixed(Candidates(t, pose, torch.cat([place.target_profile] * 2)), pipe.config)
     plane = np.array([0.0, 0.0, 1.0, 0.45])                                  # z = -0.45
     rc = pipe.config.refinement
@@ -149,14 +158,8 @@ def test_the_pool_of_complete_clouds_and_the_wrench_ranking(pipe):
     last, and one with no intended contact (its target profile nowhere below 1 cm: epsilon -1)
     after those whose intended contacts hold."""
     from dcgrasp_ros.core.pipeline.candidates import pooled_candidates
-    pts, nrm, req, cloud, controls = _inputs(pipe, n=2)
+    cloud, controls, place, t, pose = _doubled(pipe, 2, deep=0)              # (4, 3) translations
     hand = pipe.hand
-    place = PlacementCandidates(hand, pipe.config).candidates(cloud, controls, torch.Generator())
-    t = torch.cat([place.translation, place.translation]).clone()             # (4, 3)
-    pose = torch.cat([place.pose, place.pose])
-    shape = controls.shape.repeat(2, 1)
-    with torch.no_grad():
-        t[0] -= hand(t[:1], pose[:1], shape[:1]).vertices[0].mean(0)          # deep in the sphere
     target = torch.cat([place.target_profile] * 2).clone()
     target[1] = 0.05                                                        # no intended contact
     target[2:] = 0.0                                                        # every vertex a contact
