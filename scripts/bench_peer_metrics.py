@@ -24,6 +24,7 @@ import sys
 from dcgrasp_ros.core.evaluation.benchmark import BenchmarkRunner
 from dcgrasp_ros.core.evaluation.markdown import peers_markdown, update_benchmarks_md
 from dcgrasp_ros.core.evaluation.paper import load_paper_tables
+from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
 from dcgrasp_ros.core.evaluation.plan import full_config
 from dcgrasp_ros.core.evaluation.records import PEER_METRIC_KEYS, write_json
 
@@ -36,29 +37,6 @@ def peer_config(scales, samples: int, with_baseline: bool):
     return replace(cfg, scales_training_like=tuple(scales), scales_unseen=tuple(scales),
                    samples_per_cell=samples, root_distances_m=(), study_objects=(), ablation=(),
                    expensive_per_request=cfg.samples_per_request, time_budget_s=None), with_baseline
-
-
-def parse_sets(items) -> tuple:
-    """``--set FIELD=VALUE`` items -> ((field, value), ...): ints and floats parsed, the rest
-    text (the PipelineConfig validates them)."""
-    from dataclasses import fields
-    from dcgrasp_ros.core.pipeline.config import PipelineConfig
-    known = {f.name for f in fields(PipelineConfig)} - {'refinement'}
-    out = []
-    for item in items:
-        field, sep, text = item.partition('=')
-        field = field.strip()
-        if not sep or field not in known:
-            raise SystemExit(f'--set {item!r}: expected FIELD=VALUE with FIELD one of '
-                             f'{", ".join(sorted(known))}')
-        for kind in (int, float):
-            try:
-                value = kind(text)
-                break
-            except ValueError:
-                value = text
-        out.append((field, value))
-    return tuple(out)
 
 
 def summary(result: dict) -> dict:
@@ -114,7 +92,11 @@ def main(argv=None) -> int:
         report(Path(args.report_only), args.benchmarks_md, args.summary)
         return 0
     cfg, with_baseline = peer_config(args.scales, args.samples, not args.no_baseline)
-    cfg = replace(cfg, pipeline_overrides=tuple(cfg.pipeline_overrides) + parse_sets(args.set))
+    try:
+        sets = parse_pipeline_overrides(args.set)
+    except ValueError as e:
+        raise SystemExit(f'bench_peer_metrics: {e}')
+    cfg = replace(cfg, pipeline_overrides=tuple(cfg.pipeline_overrides) + sets)
     runner = BenchmarkRunner(cfg, checkpoint=args.checkpoint,
                              baseline_checkpoint=args.baseline_checkpoint, out_dir=args.out,
                              progress=False,

@@ -305,3 +305,22 @@ def test_readme_and_model_card_numbers_are_generated(tmp_path):
     edited.write_text(readme.replace(typed.group(0),
                                      f'{int(typed.group(1)) + 40} / {typed.group(2)} ms'))
     assert mcm.main([str(summary), '--check', '--readme', str(edited)]) == 1
+
+
+def test_the_benchmark_command_sets_pipeline_fields():
+    """``dcgrasp benchmark --set FIELD=VALUE``: into the run's pipeline overrides (and so into
+    every pipeline's PipelineConfig); an unknown field or --single-view is refused."""
+    import argparse
+    from dcgrasp_ros.commands import benchmark as cmd
+    from dcgrasp_ros.core.evaluation.pipelines import make_pipeline_config
+    sub = argparse.ArgumentParser().add_subparsers()
+    parser = cmd.add_parser(sub)
+    args = parser.parse_args(['--quick', '--set', 'candidate_pool_scope=all', '--set',
+                              'candidate_pool_rank=wrench'])
+    cfg = cmd._config(args)
+    assert ('candidate_pool_scope', 'all') in cfg.pipeline_overrides
+    pipe = make_pipeline_config(None, 'cpu', cfg)
+    assert (pipe.candidate_pool_scope, pipe.candidate_pool_rank) == ('all', 'wrench')
+    with pytest.raises(ValueError, match='--set'):
+        cmd._config(parser.parse_args(['--quick', '--set', 'no_such_field=1']))
+    assert cmd.run(parser.parse_args(['--single-view', '--set', 'candidate_pool=3'])) == 2

@@ -174,15 +174,11 @@ def test_summaries_medians_and_the_peers_table():
     assert '| GrabNet | published | 15.50 | n/a | n/a | 2.34 |' in text
 
 
-def test_bench_peer_metrics_set_parses_pipeline_fields():
-    """``--set FIELD=VALUE``: numbers parsed, text kept, unknown fields refused by name."""
-    import importlib.util
-    from pathlib import Path
-    path = Path(__file__).resolve().parent.parent / 'scripts' / 'bench_peer_metrics.py'
-    spec = importlib.util.spec_from_file_location('bench_peer_metrics', path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    assert mod.parse_sets(['candidate_pool_scope=all', 'candidate_pool=3', 'eta=0.5']) == (
+def test_set_parses_pipeline_fields():
+    """``--set FIELD=VALUE`` (dcgrasp benchmark, bench_peer_metrics.py): numbers parsed, text
+    kept, unknown fields refused by name."""
+    from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
+    assert parse_pipeline_overrides(['candidate_pool_scope=all', 'candidate_pool=3', 'eta=0.5']) == (
         ('candidate_pool_scope', 'all'), ('candidate_pool', 3), ('eta', 0.5))
-    with pytest.raises(SystemExit, match='candidate_pool_scope'):
-        mod.parse_sets(['candidate_pool_scop=all'])
+    with pytest.raises(ValueError, match='candidate_pool_scope'):
+        parse_pipeline_overrides(['candidate_pool_scop=all'])

@@ -47,6 +47,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument('--estimate-only', action='store_true',
                    help='time a few warm requests and print the estimated run time and sample sizing, then stop')
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
+    p.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
+                   help='a PipelineConfig field for every pipeline of the run, e.g. '
+                        'candidate_pool_scope=all (repeatable; not with --single-view)')
     p.add_argument('--single-view', action='store_true',
                    help='run the single-view protocol instead (a virtual depth camera, grasps scored against '
                         'the full mesh; out/benchmark-single-view; with --quick: the mug, 2 directions)')
@@ -124,6 +127,9 @@ def _config(args):
         changes['samples_per_request'] = args.samples_per_request
     if args.time_budget_min is not None:
         changes['time_budget_s'] = args.time_budget_min * 60.0 if args.time_budget_min > 0 else None
+    if args.set:
+        from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
+        changes['pipeline_overrides'] = tuple(cfg.pipeline_overrides) + parse_pipeline_overrides(args.set)
     if args.estimate_only and changes.get('time_budget_s', cfg.time_budget_s) is None:
         changes['time_budget_s'] = float('inf')       # size the run without reducing it
     return replace(cfg, **changes)
@@ -162,6 +168,10 @@ def run(args) -> int:
     md = Path(args.update_benchmarks_md) if args.update_benchmarks_md else None
     figures = _figures_dir(args, md)
     if args.single_view:
+        if args.set:
+            print('dcgrasp benchmark: --set applies to the main protocol, not to --single-view',
+                  file=sys.stderr)
+            return 2
         return _run_single_view(args, md)
     if args.report_only:
         _report(Path(args.report_only), args, md, figures, print_sections=True)

@@ -26,6 +26,30 @@ def override_dataclass(obj, overrides: Iterable[Tuple[str, Any]], what: str, not
     return replace(obj, **ok) if ok else obj
 
 
+def parse_pipeline_overrides(items: Iterable[str]) -> Tuple[Tuple[str, Any], ...]:
+    """Command-line ``FIELD=VALUE`` items -> ``((field, value), ...)`` for
+    ``BenchmarkConfig.pipeline_overrides``: ints and floats parsed, the rest text (the
+    PipelineConfig validates the values). ValueError names an unknown field."""
+    from dcgrasp_ros.core.pipeline.config import PipelineConfig
+    known = {f.name for f in fields(PipelineConfig)} - {'refinement'}
+    out = []
+    for item in items:
+        name, sep, text = str(item).partition('=')
+        name = name.strip()
+        if not sep or name not in known:
+            raise ValueError(f'--set {item!r}: expected FIELD=VALUE with FIELD one of '
+                             f'{", ".join(sorted(known))}')
+        value: Any = text
+        for kind in (int, float):
+            try:
+                value = kind(text)
+                break
+            except ValueError:
+                continue
+        out.append((name, value))
+    return tuple(out)
+
+
 def make_pipeline_config(checkpoint: Optional[str | os.PathLike], device: str, bench: BenchmarkConfig,
                          variant: Optional[AblationVariant] = None, notes: Optional[List[str]] = None,
                          baseline: bool = False):
