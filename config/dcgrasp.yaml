@@ -104,9 +104,10 @@ dcgrasp:
     # penetration-safe estimate; about twice the depth noise of a typical camera). Accepted:
     # number in [0.0, 0.02] m.
     view_completion_margin_m: 0.003
-    # With a support plane: draw this many times num_samples candidates and refine the
-    # num_samples whose hand and forearm reach least below the plane, then least deep into the
-    # object (1: off; sampling time grows with it). Accepted: integer in [1, 8].
+    # Requests with a support plane (all requests with candidate_pool_scope 'all'): draw this
+    # many times num_samples candidates and refine the num_samples whose hand and forearm
+    # reach least below the plane, then least deep into the object (candidate_pool_rank) (1:
+    # off; sampling time grows with it). Accepted: integer in [1, 8].
     candidate_pool: 2
     # Which requests draw the candidate pool: 'support_plane' (default, those with a table) or
     # 'all' (complete clouds too; measured as an option for issue 14, not the default).

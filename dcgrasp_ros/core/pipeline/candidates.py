@@ -235,7 +235,8 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
     cand = source.candidates(cloud, big, generator, progress)
     with torch.no_grad():
         out = hand(cand.translation, cand.pose, big.shape)
-        depth = penetration_depth(out.vertices, cloud.points, cloud.normals)  # (pool N,) m
+        nn = NearestNeighbours(cloud.points)                                  # one look-up
+        depth = penetration_depth(out.vertices, cloud.points, cloud.normals, nn)  # (pool N,) m
         if plane is None:
             below = torch.zeros_like(depth)
         else:
@@ -246,7 +247,7 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
         if rank == 'wrench':
             second = torch.stack([(depth > WRENCH_RANK_MAX_DEPTH_M).to(depth.dtype),
                                   -_contact_quality(hand, out.vertices, cand.target_profile,
-                                                    cloud, contact_target_m)], 1)
+                                                    cloud, nn, contact_target_m)], 1)
         else:
             second = torch.round(depth.clamp_min(tau_col) * 1e4)[:, None]
     keys = torch.cat([below[:, None], second], 1).tolist()
@@ -257,13 +258,13 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
 
 
 def _contact_quality(hand, vertices: Tensor, target_profile: Tensor, cloud: ObjectCloud,
-                     contact_target_m: float) -> Tensor:
+                     neighbours: NearestNeighbours, contact_target_m: float) -> Tensor:
     """(B,) epsilon quality of the intended contacts of posed hands ``vertices (B, S, 3)``: the
     profile vertices with ``target_profile < contact_target_m`` projected to their nearest
-    object point, with its normal; the torque about the cloud's centre (the origin of the
-    centred frame) scaled by its radius."""
+    object point (``neighbours``: the look-up of ``cloud.points``), with its normal; the torque
+    about the cloud's centre (the origin of the centred frame) scaled by its radius."""
     pv = vertices[:, hand.profile_vertex_ids]                                 # (B, k, 3)
-    nn = NearestNeighbours(cloud.points).to_object(pv, 1)[..., 0]             # (B, k)
+    nn = neighbours.to_object(pv, 1)[..., 0]                                  # (B, k)
     rho = max(float(cloud.points.norm(dim=1).max()), 1e-3)
     origin = torch.zeros(3, dtype=torch.float64, device=pv.device)
     return wrench_quality(cloud.points[nn].double(), cloud.normals[nn].double(),

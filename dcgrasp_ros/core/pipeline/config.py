@@ -168,9 +168,10 @@ class PipelineConfig:
         The mirrored back is moved this much further from the sensor (a thicker,
         penetration-safe estimate; about twice the depth noise of a typical camera).""")
     candidate_pool: int = setting(2, low=1, high=8, description="""
-        With a support plane: draw this many times num_samples candidates and refine the
-        num_samples whose hand and forearm reach least below the plane, then least deep into
-        the object (1: off; sampling time grows with it).""")
+        Requests with a support plane (all requests with candidate_pool_scope 'all'): draw this
+        many times num_samples candidates and refine the num_samples whose hand and forearm
+        reach least below the plane, then least deep into the object (candidate_pool_rank)
+        (1: off; sampling time grows with it).""")
     candidate_pool_scope: str = setting('support_plane', choices=POOL_SCOPES,
                                         description="""
         Which requests draw the candidate pool: 'support_plane' (default, those with a table)

@@ -160,7 +160,7 @@ def complete_view(points: np.ndarray, normals: np.ndarray, scene: Scene,
     ``margin_m``) -> ``(points (P + M, 3), normals (P + M, 3), scene)``, the scene keeping the
     observed view (``Scene.rays``, for :func:`scene_view`) and ``M``. A complete cloud (not
     ``scene.single_view``) comes back as it is."""
-    if not scene.single_view or scene.viewpoint is None:
+    if not scene.single_view:                    # (a single view always has its viewpoint)
         return points, normals, scene
     rays = ViewRays(points, scene.viewpoint, support_plane=scene.plane)
     back, back_normals = rays.back_surface(normals, margin_m)
