@@ -2,15 +2,18 @@
 
 Three warm pipelines alternate over ``--rounds`` rounds in one process: no completion and pool 1
 (before), the completion alone, and the defaults (completion + pool 2). Each round sends each
-of them a single-view request with a table (the visible side of a 3.3 cm can seen from 0.5 m,
-sigma 1.5 mm, 8 grasps) and, as the control, a complete 2,048-point cloud without a table (the
-evaluation mug; nothing new runs on it). Medians over the rounds after the first (warm-up).
+of them a single-view request with a table, built by the single-view protocol itself
+(``evaluation.single_view``: the evaluation can standing on the table, rendered by the virtual
+depth camera at 40 deg, sigma 1.5 mm; its camera-side request, 8 grasps) and, as the control, a
+complete 2,048-point cloud without a table (the evaluation mug; nothing new runs on it).
+Medians over the rounds after the first (warm-up).
 
     python scripts/bench_single_view_cost.py [--rounds 6] [--json docs/benchmark/single_view_cost.json]
 """
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import json
 from pathlib import Path
 
@@ -19,17 +22,18 @@ import numpy as np
 VARIANTS = {'before (no completion, pool 1)': dict(view_completion='none', candidate_pool=1),
             'completion only': dict(view_completion='mirror', candidate_pool=1),
             'completion + pool 2 (default)': dict(view_completion='mirror', candidate_pool=2)}
-CAMERA = np.array([0.0, 0.0, 0.2])
 
 
-def can_view(seed: int = 0, n: int = 3000, radius: float = 0.033, height: float = 0.10):
-    """The points of a can standing on z = 0 at x = 0.5 m that a camera at CAMERA sees."""
-    rng = np.random.default_rng(seed)
-    a = rng.uniform(0.0, 2.0 * np.pi, 8 * n)
-    z = rng.uniform(0.0, height, 8 * n)
-    full = np.stack([0.5 + radius * np.cos(a), radius * np.sin(a), z], 1)
-    seen = ((CAMERA - full) * np.stack([np.cos(a), np.sin(a), 0 * a], 1)).sum(1) > 0
-    return full[seen][:n] + rng.normal(0.0, 0.0015, (n, 3))
+def can_view():
+    """(points, request factory) of the protocol's 40-deg view of the can, camera side."""
+    from dcgrasp_ros.core.evaluation import single_view as sv
+    cfg = sv.SingleViewConfig(objects=('can',))
+    scene = sv.make_scene(cfg, 'can')
+    view = sv.view_input(cfg, scene, sv.ViewSpec(40.0))
+    ctrl = scene.controls['camera side']                         # object frame
+    to_input = np.linalg.inv(view.to_object)[:3, :3]
+    ctrl = replace(ctrl, direction=to_input @ np.asarray(ctrl.direction))
+    return view.points, lambda seed: sv.make_request(ctrl, 8, seed, view, (True, True))
 
 
 def main(argv=None) -> dict:
@@ -40,15 +44,13 @@ def main(argv=None) -> dict:
     from dcgrasp_ros.core.evaluation.clouds import eval_cloud
     from dcgrasp_ros.core.pipeline.config import GraspRequest, PipelineConfig
     from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspPipeline
-    view, mug = can_view(), eval_cloud('mug', 1.0, 2048, 0)
+    (view, view_request), mug = can_view(), eval_cloud('mug', 1.0, 2048, 0)
     pipes = {k: GraspPipeline(PipelineConfig(**v)) for k, v in VARIANTS.items()}
     single = {k: [] for k in VARIANTS}
     control = {k: [] for k in VARIANTS}
     for rnd in range(args.rounds):
         for k, pipe in pipes.items():
-            req = GraspRequest(direction=(1.0, 0.0, -0.3), root_distance=0.05, num_samples=8,
-                               seed=rnd, viewpoint=CAMERA, support_plane=[0.0, 0.0, 1.0, 0.0])
-            single[k].append(pipe.generate(view, None, req).timings)
+            single[k].append(pipe.generate(view, None, view_request(rnd)).timings)
             req = GraspRequest(direction=(1.0, 0.0, 0.0), root_distance=0.06, num_samples=8,
                                seed=rnd)
             control[k].append(pipe.generate(mug.points, mug.normals, req).timings['total_s'])
