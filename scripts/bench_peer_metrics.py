@@ -85,8 +85,8 @@ def main(argv=None) -> int:
     p.add_argument('--benchmarks-md', default=None, help='BENCHMARKS.md: rewrite its region "peers"')
     p.add_argument('--report-only', default=None, metavar='JSON', help='only regenerate from this JSON')
     p.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
-                   help='a PipelineConfig field for this run, e.g. candidate_pool_scope=all '
-                        '(repeatable; numbers are parsed, the rest is text)')
+                   help='a PipelineConfig field for this run, e.g. candidate_pool_scope=all, or '
+                        'refinement.FIELD=VALUE (repeatable; numbers and true/false are parsed, the rest is text)')
     args = p.parse_args(argv)
     if args.report_only:
         report(Path(args.report_only), args.benchmarks_md, args.summary)

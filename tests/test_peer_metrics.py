@@ -180,5 +180,23 @@ def test_set_parses_pipeline_fields():
     from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
     assert parse_pipeline_overrides(['candidate_pool_scope=all', 'candidate_pool=3', 'eta=0.5']) == (
         ('candidate_pool_scope', 'all'), ('candidate_pool', 3), ('eta', 0.5))
+    assert parse_pipeline_overrides(['refinement.tau_col=0.001', 'refinement.depenetrate=False']) == (
+        ('refinement.tau_col', 0.001), ('refinement.depenetrate', False))
     with pytest.raises(ValueError, match='candidate_pool_scope'):
         parse_pipeline_overrides(['candidate_pool_scop=all'])
+    with pytest.raises(ValueError, match='refinement.tau_col'):
+        parse_pipeline_overrides(['refinement.tau=0.001'])
+
+
+def test_set_reaches_the_refinement_config():
+    """``refinement.FIELD`` overrides land in the pipeline's RefinementConfig, the others in
+    the PipelineConfig, and the preset's iteration override still applies."""
+    from dataclasses import replace
+    from dcgrasp_ros.core.evaluation.pipelines import make_pipeline_config, parse_pipeline_overrides
+    from dcgrasp_ros.core.evaluation.plan import BenchmarkConfig
+    bench = replace(BenchmarkConfig(), pipeline_overrides=parse_pipeline_overrides(
+        ['refinement.tau_col=0.001', 'refinement.w_col=40', 'candidate_pool=3']))
+    notes = []
+    cfg = make_pipeline_config(None, 'cpu', bench, notes=notes)
+    assert (cfg.refinement.tau_col, cfg.refinement.w_col, cfg.candidate_pool) == (0.001, 40, 3)
+    assert notes == []

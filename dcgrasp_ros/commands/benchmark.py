@@ -49,7 +49,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     p.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
                    help='a PipelineConfig field for every pipeline of the run, e.g. '
-                        'candidate_pool_scope=all (repeatable; not with --single-view)')
+                        'candidate_pool_scope=all, or refinement.FIELD=VALUE (repeatable; not with --single-view)')
     p.add_argument('--single-view', action='store_true',
                    help='run the single-view protocol instead (a virtual depth camera, grasps scored against '
                         'the full mesh; out/benchmark-single-view; with --quick: the mug, 2 directions)')

@@ -26,12 +26,19 @@ def override_dataclass(obj, overrides: Iterable[Tuple[str, Any]], what: str, not
     return replace(obj, **ok) if ok else obj
 
 
+REFINEMENT_PREFIX = 'refinement.'
+
+
 def parse_pipeline_overrides(items: Iterable[str]) -> Tuple[Tuple[str, Any], ...]:
     """Command-line ``FIELD=VALUE`` items -> ``((field, value), ...)`` for
-    ``BenchmarkConfig.pipeline_overrides``: ints and floats parsed, the rest text (the
-    PipelineConfig validates the values). ValueError names an unknown field."""
+    ``BenchmarkConfig.pipeline_overrides``. FIELD is a PipelineConfig field or
+    ``refinement.FIELD`` of its RefinementConfig (the ROS parameter names); ints, floats and
+    ``true``/``false`` are parsed, the rest is text (the configs validate the values).
+    ValueError names an unknown field."""
     from dcgrasp_ros.core.pipeline.config import PipelineConfig
-    known = {f.name for f in fields(PipelineConfig)} - {'refinement'}
+    from dcgrasp_ros.core.refinement.config import RefinementConfig
+    known = ({f.name for f in fields(PipelineConfig)} - {'refinement'}) | {
+        REFINEMENT_PREFIX + f.name for f in fields(RefinementConfig)}
     out = []
     for item in items:
         name, sep, text = str(item).partition('=')
@@ -39,8 +46,10 @@ def parse_pipeline_overrides(items: Iterable[str]) -> Tuple[Tuple[str, Any], ...
         if not sep or name not in known:
             raise ValueError(f'--set {item!r}: expected FIELD=VALUE with FIELD one of '
                              f'{", ".join(sorted(known))}')
-        value: Any = text
+        value: Any = {'true': True, 'false': False}.get(text.strip().lower(), text)
         for kind in (int, float):
+            if isinstance(value, bool):
+                break
             try:
                 value = kind(text)
                 break
@@ -59,8 +68,11 @@ def make_pipeline_config(checkpoint: Optional[str | os.PathLike], device: str, b
     notes = [] if notes is None else notes
     cfg = PipelineConfig(checkpoint=str(checkpoint) if checkpoint else NO_CHECKPOINT,
                          device=device, max_points=max(bench.num_points, 32))
-    cfg = override_dataclass(cfg, bench.pipeline_overrides, 'PipelineConfig', notes)
-    ref = cfg.refinement
+    overrides = list(bench.pipeline_overrides)
+    cfg = override_dataclass(cfg, [(k, v) for k, v in overrides if not k.startswith(REFINEMENT_PREFIX)],
+                             'PipelineConfig', notes)
+    ref = override_dataclass(cfg.refinement, [(k[len(REFINEMENT_PREFIX):], v) for k, v in overrides
+                                              if k.startswith(REFINEMENT_PREFIX)], 'RefinementConfig', notes)
     if bench.refinement_iterations is not None:
         ref = override_dataclass(ref, [('iterations', bench.refinement_iterations)], 'RefinementConfig', notes)
     if baseline:
