@@ -75,6 +75,22 @@ def test_signed_distance_matches_brute_force_and_shared_vs_batched():
     assert d2.shape == (3000,) and torch.allclose(d2, d0[0])
 
 
+def test_nearest_neighbor_kdtree_path_equals_the_pairwise_one():
+    """From 2^20 query-point pairs on the CPU a k-d tree answers (the BPS encoding's size):
+    the same nearest points and squared distances as the pairwise computation."""
+    from dcgrasp_ros.core.geometry import distance
+    gen = torch.Generator().manual_seed(3)
+    pts = torch.randn(2, 2048, 3, generator=gen) * 0.05
+    q = torch.randn(2, 4096, 3, generator=gen) * 0.08
+    assert q.shape[1] * pts.shape[1] >= distance._KDTREE_MIN_PAIRS
+    idx, d2 = g.nearest_neighbor(q, pts)
+    ref = torch.cdist(q.double(), pts.double())
+    assert torch.equal(idx, ref.argmin(-1))
+    assert torch.allclose(d2.double(), ref.min(-1).values ** 2, atol=1e-9)
+    small_idx, small_d2 = g.nearest_neighbor(q[:, :200], pts)          # the pairwise path
+    assert torch.equal(small_idx, idx[:, :200]) and torch.allclose(small_d2, d2[:, :200], atol=1e-7)
+
+
 def test_signed_distance_gradcheck_float64():
     gen = torch.Generator().manual_seed(3)
     pts = torch.randn(2, 12, 3, generator=gen, dtype=torch.float64, requires_grad=True)

@@ -40,7 +40,7 @@ from dcgrasp_ros.core.metrics.wrench import wrench_quality
 from dcgrasp_ros.core.pipeline.config import POOL_RANKS, POOL_SCOPES, PipelineConfig
 from dcgrasp_ros.core.pipeline.preprocess import Controls, ObjectCloud
 from dcgrasp_ros.core.pipeline.scene import table_clearances
-from dcgrasp_ros.core.refinement.energy import penetration_depth
+from dcgrasp_ros.core.refinement.energy import vertex_depths
 from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 
 DP_POINTS = 512
@@ -217,8 +217,9 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
 
     With ``plane`` (the centred frame's ``[n, d]``) first by how far hand and forearm reach
     below it (``max(min_clearance_m - clearance, 0)``, to 0.1 mm); then, ``rank='depth'``, by
-    the deepest hand vertex in the object (nearest-point signed distance to ``cloud``; depths
-    up to ``tau_col``, which the refinement tolerates, tie), or ``rank='wrench'``: candidates
+    the deepest hand vertex in the object (nearest-point signed distance to ``cloud`` of the
+    vertices inside its bounding box, ``refinement.energy.vertex_depths``; depths up to
+    ``tau_col``, which the refinement tolerates, tie), or ``rank='wrench'``: candidates
     deeper than ``WRENCH_RANK_MAX_DEPTH_M`` last, then the largest Ferrari-Canny epsilon
     (``metrics.wrench.wrench_quality``) of the intended contacts (profile vertices whose target
     distance is below ``contact_target_m``, at their nearest object point with its normal).
@@ -236,7 +237,7 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
     with torch.no_grad():
         out = hand(cand.translation, cand.pose, big.shape)
         nn = NearestNeighbours(cloud.points)                                  # one look-up
-        depth = penetration_depth(out.vertices, cloud.points, cloud.normals, nn)  # (pool N,) m
+        depth = vertex_depths(out.vertices, cloud.points, cloud.normals, nn, 1).amax(1)  # (pool N,) m
         if plane is None:
             below = torch.zeros_like(depth)
         else:
