@@ -56,7 +56,7 @@ dcgrasp:
     # 'cpu|cuda(:[0-9]+)?'.
     device: 'cpu'
     # DDIM sampling steps (the sampler's own default). Accepted: integer in [1, 1000] steps.
-    ddim_steps: 10
+    ddim_steps: 6
     # DDIM eta (0 = deterministic). Accepted: number in [0.0, 1.0].
     eta: 0.0
     # Classifier-free guidance scale lambda_shape (paper Eq. 8). Accepted: number in [0.0,
@@ -104,15 +104,15 @@ dcgrasp:
     # penetration-safe estimate; about twice the depth noise of a typical camera). Accepted:
     # number in [0.0, 0.02] m.
     view_completion_margin_m: 0.003
-    # Requests with a support plane (all requests with candidate_pool_scope 'all'): draw this
-    # many times num_samples candidates and refine the num_samples whose hand and forearm
-    # reach least below the plane, then least deep into the object (candidate_pool_rank) (1:
-    # off; sampling time grows with it). Accepted: integer in [1, 8].
+    # Draw this many times num_samples candidates and refine the num_samples whose hand and
+    # forearm reach least below the support plane (when one is given), then least deep into
+    # the object (candidate_pool_rank) (1: off; sampling time grows with it). Accepted:
+    # integer in [1, 8].
     candidate_pool: 2
-    # Which requests draw the candidate pool: 'support_plane' (default, those with a table) or
-    # 'all' (complete clouds too; measured as an option for issue 14, not the default).
-    # Accepted: one of 'support_plane', 'all'.
-    candidate_pool_scope: 'support_plane'
+    # Which requests draw the candidate pool: 'all' (default; complete clouds too, issue 14:
+    # the refined grasps held better and penetrated less) or 'support_plane' (only requests
+    # with a table). Accepted: one of 'support_plane', 'all'.
+    candidate_pool_scope: 'all'
     # After the table, the pool prefers: 'depth' the least deep candidates; 'wrench' those not
     # deeper than 1 cm, then the most stable intended contacts (Ferrari-Canny epsilon).
     # Accepted: one of 'depth', 'wrench'.
@@ -149,9 +149,10 @@ dcgrasp:
       # Weight of L_ge (the grasp energy; 1 as in the paper's Eq. 9). Accepted: number >= 0.0.
       w_ge: 1.0
       # Weight of L_root (m^2); 3 since the contact attraction (``w_contact``) pulls the hand
-      # towards the surface: the root distance then held as before (BENCHMARKS.md region
-      # peers). Accepted: number >= 0.0.
-      w_root: 3.0
+      # towards the surface, 6 since the tighter ``tau_col`` pushes it further out (issue 14:
+      # r-Dist 5.4 -> 4.2 mm on the peers protocol; BENCHMARKS.md, "Shipped weights v2").
+      # Accepted: number >= 0.0.
+      w_root: 6.0
       # Weight of L_reg (rad^2). Accepted: number >= 0.0.
       w_reg: 0.001
       # Weight of L_col (sum of squared excess depths, m^2). Accepted: number >= 0.0.
@@ -196,9 +197,11 @@ dcgrasp:
       project_limits: true
       # First-moment decay of the optimiser (Adam's beta1). Accepted: number in [0.0, 1.0).
       momentum: 0.7
-      # Penetration tolerance tau_col (m); only depth beyond it is penalised. Accepted: number
-      # >= 0.0 m.
-      tau_col: 0.002
+      # Penetration tolerance tau_col (m); only depth beyond it is penalised. 1 mm since the
+      # corpus-v2 weights (issue 14): their candidates sit closer to the object, and at 2 mm
+      # the refined grasps kept more intersection volume (BENCHMARKS.md, "Shipped weights
+      # v2"). Accepted: number >= 0.0 m.
+      tau_col: 0.001
       # Early stopping: a candidate has converged when its best L_opt improved by less than
       # ``tol`` (relative) + ``abs_tol`` over the last ``patience`` steps. Accepted: number >=
       # 0.0.

@@ -173,6 +173,19 @@ def _join(items: List[str]) -> str:
     return items[0] if len(items) == 1 else ', '.join(items[:-1]) + ' and ' + items[-1]
 
 
+GRABNET_SIM_CM = 2.34
+"""GrabNet's published simulation displacement (issue 14's table), cm."""
+
+
+def _versus(values: List[float], reference: float) -> str:
+    """'better than' / 'worse than' / 'on both sides of' a lower-is-better reference."""
+    if max(values) < reference:
+        return 'better than'
+    if min(values) > reference:
+        return 'worse than'
+    return 'on both sides of'
+
+
 def model_card_reading(summary: dict, paper: dict) -> str:
     """The 'Reading' paragraph and the latency paragraph of the model card."""
     b = summary['benchmark']
@@ -185,6 +198,7 @@ def model_card_reading(summary: dict, paper: dict) -> str:
     vcon, vcon_p = _both(rows, 'GE-opt', 'vcon_pct'), _paper_both(paper, 'GE-opt', 'vcon_pct')
     div, div_p = _both(rows, 'GE-opt', 'div_mm'), _paper_both(paper, 'GE-opt', 'div_mm')
     fewer = ': our grasps touch with fewer vertices' if max(vcon) < min(vcon_p) else ''
+    sim = _both(rows, 'GE-opt', 'sim_displacement_cm')
     earlier = summary['earlier']['corpus3k']
     old = earlier['table1_all']
     old_m = {k: ' / '.join(f'{_mean(old, g, "GE-opt", k):.1f}' for g in ('training_like', 'unseen'))
@@ -200,13 +214,13 @@ def model_card_reading(summary: dict, paper: dict) -> str:
         f'the paper (captured human data), Ours (GE-opt) over all scales is {compared}. V-Con is '
         f'{_span(vcon, 0, " %")} vs {_span(vcon_p, 0, " %")}{fewer}; diversity {_span(div, 0)} vs '
         f'{_span(div_p, 0, " mm")}. Simulation displacement (PyBullet, first grasp per request): '
-        f'{_span(_both(rows, "GE-opt", "sim_displacement_cm"), 1, " cm")}, worse than GrabNet\'s 2.34 cm quoted '
+        f'{_span(sim, 1, " cm")}, {_versus(sim, GRABNET_SIM_CM)} GrabNet\'s {GRABNET_SIM_CM} cm quoted '
         'in the field. The weights trained on the earlier 3k-grasp corpus gave, in a '
         f'{earlier["samples_per_cell"]}-sample run of the same protocol, Pen {old_m["pen_pct"]} %, r-Dist '
         f'{old_m["r_dist_mm"]} mm and Angle {old_m["angle_deg"]}° after refinement.',
         '',
         f'End-to-end latency ({sp["num_samples"]} grasps, {b["config"]["num_points"]:,} points, 3-branch guidance, '
-        f'10 DDIM steps, refinement): {ms(sp, "total_s")} ms in the pipeline (sampling {ms(sp, "sampling_s")} ms + '
+        f'{b["config"].get("ddim_steps") or 10} DDIM steps, refinement): {ms(sp, "total_s")} ms in the pipeline (sampling {ms(sp, "sampling_s")} ms + '
         f'refinement {ms(sp, "refinement_s")} ms, this benchmark run); {ms(nl, "latency_s")} ms median (p90 '
         f'{ms(nl, "latency_s", "p90")} ms) from a separate ROS client over DDS (`scripts/bench_node_latency.py`, '
         'BENCHMARKS.md).'])
@@ -260,6 +274,14 @@ CORPUS_SUMMARIES = (REPO / 'docs' / 'corpus' / 'manifest_summary.json',
 training run) and v2 (preset ``v2``, the warm-started fine-tune). A checkpoint trained in one
 stage reads the last one only."""
 CORPUS_DIRS = {'default': 'data/corpus', 'v2': 'data/corpus_v2'}
+CORPUS_READMES = {'default': 'docs/corpus/README.md', 'v2': 'docs/corpus/v2/README.md'}
+RUN_NAMES = {'default': 'v2', 'v2': 'v4'}
+"""The run directories (``runs/dcgrasp_<name>``, ``runs/baseline_<name>``) of a single-stage
+training on a corpus preset."""
+CORPUS_FILTERS = {
+    'default': 'filtered (penetration ≤ 4 mm, contact within 5 mm, joint limits,\na stability energy)',
+    'v2': 'filtered (penetration ≤ 4 mm, contact within 5 mm, joint limits, a\nstability energy) and kept '
+          'only in force closure (Ferrari-Canny ε ≥ 0)'}
 WEIGHTS_DIR = REPO / 'dcgrasp_ros' / 'weights'
 CHECKPOINTS = ('dcgrasp', 'baseline')
 WORDS = ('no', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine', 'ten', 'eleven', 'twelve')
@@ -340,6 +362,9 @@ def _corpus_facts(sources: dict, corpus: Optional[dict] = None) -> dict:
             'minutes': f'{c["build_time_s"] / 60:.0f}', 'per_s': f'{c["accepted_per_s"]:.1f}',
             'acceptance': _pct(c['acceptance_rate']), 'preset': preset, 'seed': c['seed'],
             'dir': CORPUS_DIRS.get(preset, f'data/corpus_{preset}'),
+            'readme': CORPUS_READMES.get(preset, 'docs/corpus/README.md'),
+            'filters': CORPUS_FILTERS.get(preset, CORPUS_FILTERS['default']),
+            'run': RUN_NAMES.get(preset, preset), 'views': _views_of(c),
             'rare_type': rare.replace('_', ' '), 'rare_share': _pct(types[rare]['accepted'] / c['num_samples'])}
 
 
@@ -381,7 +406,10 @@ def _train_command(t: dict, stage: int = -1, corpus: Optional[dict] = None) -> s
     tc = s['train_config']
     data = corpus['dir'] if corpus else 'data/corpus'
     last = stage in (-1, len(t['stages']['dcgrasp']) - 1)
-    out = 'runs/dcgrasp_v4' if (t['warm'] and last) else 'runs/dcgrasp_v2'
+    if t['warm']:
+        out = 'runs/dcgrasp_v4' if last else 'runs/dcgrasp_v2'
+    else:
+        out = f'runs/dcgrasp_{corpus["run"]}' if corpus else 'runs/dcgrasp_v2'
     cmd = (f'dcgrasp train --data {data} --out {out} --config default --threads {tc["num_threads"]} '
            f'--seed {tc["seed"]} --time-budget {tc["time_budget_s"]:g}')
     if tc.get('view_share'):
@@ -408,7 +436,7 @@ def readme_corpus(sources: dict) -> str:
         'accepted grasps/s with',
         f'two worker processes on the 2 cores, acceptance {c["acceptance"]}). The report has the acceptance per',
         'family and grasp type, the distributions, a simulated-stability check and the gallery:',
-        '[docs/corpus/README.md](docs/corpus/README.md). The corpus itself is not',
+        f'[{c["readme"]}]({c["readme"]}). The corpus itself is not',
         'committed; the command and seed rebuild it.'])
 
 
@@ -420,7 +448,7 @@ def readme_model_card(sources: dict) -> str:
         'The shipped checkpoints (`dcgrasp_ros/weights/dcgrasp`, and the pose-only Baseline in',
         f'`dcgrasp_ros/weights/baseline`, {t["mb_each"]} each) were trained on that corpus on this 2-core CPU in',
         f'{t["minutes"]} minutes each, side by side',
-        f'(`{_train_command(t)}`).',
+        f'(`{_train_command(t, corpus=_corpus_facts(sources))}`).',
         'Full details, the reproduction commands and the limits are in [MODEL_CARD.md](MODEL_CARD.md).'])
 
 
@@ -481,13 +509,16 @@ def model_card_training_data(sources: dict) -> str:
     ts = t['ts']['dcgrasp']
     return '\n'.join([
         'No captured human grasp data can be had here (the paper uses GraspShape and GRAB). The model',
-        f'is trained on the project\'s synthetic corpus (`docs/corpus/README.md`): **{c["grasps"]} grasps on '
+        f'is trained on the project\'s synthetic corpus (`{c["readme"]}`): **{c["grasps"]} grasps on '
         f'{c["objects"]}',
         f'procedural objects** of {c["families"]} families',
         f'({c["family_words"]}),',
         f'{c["types"]} grasp types ({c["type_words"]}), found by',
-        'optimisation and filtered (penetration ≤ 4 mm, contact within 5 mm, joint limits,',
-        'a stability energy). Shapes β: 80 % N(0, I), 20 % U[-3, 3]. None of the evaluation objects',
+        f'optimisation and {c["filters"]}.'
+        + (f' Each object is also seen by {_word(c["views"])} virtual depth views; '
+           f'{_pct(t["tc"].get("view_share") or 0.0)} of the training samples read a view instead of the '
+           'full object (issue 13).' if c['views'] and t['tc'].get('view_share') else ''),
+        'Shapes β: 80 % N(0, I), 20 % U[-3, 3]. None of the evaluation objects',
         '(mug, can, smartphone, apple, doorknob, torus) or their generator is used. '
         f'{_pct(t["tc"]["val_fraction"])} of the',
         f'objects ({ts["num_val_samples"]:,} grasps) are held out for validation; {ts["num_train_samples"]:,} '
@@ -512,7 +543,7 @@ def model_card_training_run(sources: dict) -> str:
         return f'{ts[n]["wall_s"]:.0f} s'
     return '\n'.join([
         '| | DCGrasp | Baseline |', '|---|---|---|',
-        f'| command | `{_train_command(t)}` | same `--baseline`, `runs/baseline_v2` |',
+        f'| command | `{_train_command(t, corpus=c)}` | same `--baseline`, `runs/baseline_{c["run"]}` |',
         f'| hardware | this project\'s 2-core CPU ({hardware}), both runs side by side, {_word(t["threads"])} '
         'thread each | same |',
         f'| wall time | {wall("dcgrasp")}'
@@ -700,7 +731,8 @@ def summarize(result: dict, previous: Optional[dict] = None, node_latency: Optio
              'machine': {k: result.get('machine', {}).get(k) for k in ('logical_cpus', 'device')},
              'sizing': {'samples_per_cell': (result.get('sizing') or {}).get('samples_per_cell')},
              'timing': {'total_s': (result.get('timing') or {}).get('total_s')},
-             'config': {'num_points': result['config']['num_points']},
+             'config': {'num_points': result['config']['num_points'],
+                        'ddim_steps': ((result.get('pipeline_config') or {}).get('ours') or {}).get('ddim_steps')},
              'quality': {'tables': {'table1': {g: {'All': v['All']} for g, v in t1.items()}}},
              'speed': {'num_samples': result['speed']['num_samples']}}
     nl = node_latency if node_latency is not None else previous.get('node_latency')

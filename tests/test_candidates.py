@@ -41,7 +41,9 @@ class Recording:
         return c
 
 
-def test_the_pipeline_refines_what_its_source_gives(pipe):
+def test_the_pipeline_refines_what_its_source_gives():
+    pipe = GraspPipeline(PipelineConfig(checkpoint='none', refinement=RefinementConfig(iterations=10),
+                                        max_points=512, candidate_pool=1))      # no pool: all N
     pts, nrm, req, _, _ = _inputs(pipe)
     offset = np.array([0.3, -0.1, 0.2])
     source, pipe.source = pipe.source, Recording(pipe.source)

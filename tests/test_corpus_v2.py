@@ -35,16 +35,22 @@ def tiny_v2(tmp_path_factory):
 
 
 def test_v1_presets_keep_their_signature(hand):
-    """The shipped weights were trained on the v1 default corpus; its shards keep their
-    signature (the v2 fields are left out at their defaults)."""
-    cfg = json.loads((REPO / 'dcgrasp_ros/weights/dcgrasp/config.json').read_text())
+    """The v1 default corpus (docs/corpus) keeps its signature (the v2 fields are left out at
+    their defaults), and the shipped weights name the v2 corpus (docs/corpus/v2) they were
+    trained on."""
+    v1_summary = json.loads((REPO / 'docs/corpus/manifest_summary.json').read_text())
+    v2_summary = json.loads((REPO / 'docs/corpus/v2/manifest_summary.json').read_text())
     p = PRESETS['default']
     sig = corpus_mod._signature(p, 0, hand.hand_id, corpus_mod._synthesis_config(p))
-    assert cfg['training_data_version'] == f'corpus-v1-{sig}'
+    assert v1_summary['signature'] == sig
     assert 'w_torque' not in SynthesisConfig().signature_repr()
     assert 'w_torque=1.0' in SynthesisConfig(w_torque=1.0).signature_repr()
     v2 = PRESETS['v2']
-    assert corpus_mod._signature(v2, 0, hand.hand_id, corpus_mod._synthesis_config(v2)) != sig
+    sig2 = corpus_mod._signature(v2, 0, hand.hand_id, corpus_mod._synthesis_config(v2))
+    assert sig2 != sig and v2_summary['signature'] == sig2
+    for name in ('dcgrasp', 'baseline'):
+        cfg = json.loads((REPO / f'dcgrasp_ros/weights/{name}/config.json').read_text())
+        assert cfg['training_data_version'] == f'corpus-v1-{sig2}', name
 
 
 def test_v2_keeps_holding_types_with_force_closure(tiny_v2):

@@ -118,6 +118,7 @@ def test_yaml_defaults_match_the_declared_defaults_and_types():
 
 def test_committed_generated_files_equal_the_generator_output(tmp_path):
     from dcgrasp_ros.commands.config import generated_files, stale_files
+    from dcgrasp_ros.core.pipeline.config import PipelineConfig
     assert set(generated_files()) == {'config/dcgrasp.yaml', 'msg_schemas/grasp_request.schema.json'}
     assert stale_files(REPO) == [], 'regenerate with `dcgrasp config --write`'
     # an edit in one place only (here: a default in the YAML) is caught
@@ -125,7 +126,10 @@ def test_committed_generated_files_equal_the_generator_output(tmp_path):
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)
     yaml_path = tmp_path / 'config' / 'dcgrasp.yaml'
-    yaml_path.write_text(yaml_path.read_text().replace('ddim_steps: 10', 'ddim_steps: 12'))
+    text = yaml_path.read_text()
+    default = f'ddim_steps: {PipelineConfig().ddim_steps}\n'
+    assert default in text
+    yaml_path.write_text(text.replace(default, 'ddim_steps: 12\n'))
     assert stale_files(tmp_path) == ['config/dcgrasp.yaml']
 
 

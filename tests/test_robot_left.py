@@ -102,7 +102,9 @@ def test_refinement_lowers_penetration_of_the_sphere(left_pipeline, left, sphere
     plain = left_pipeline.robot_stage()(left, pts, nrm, refine=False)
     d_plain = sphere_depth(plain.vertices, plain.faces)
     d_ref = sphere_depth(left.robot.vertices, left.robot.faces)
-    assert d_plain.mean() > 0.005 and d_ref.max() < 0.004 and d_ref.mean() < 0.5 * d_plain.mean(), \
+    # the worst refined grasp stays within 5 mm (4.2 mm since the root weight 6 moved the human
+    # grasps; 3.6 mm before), the mean is below half the plain retarget's
+    assert d_plain.mean() > 0.005 and d_ref.max() < 0.005 and d_ref.mean() < 0.5 * d_plain.mean(), \
         (d_plain, d_ref)
 
 

@@ -2,7 +2,7 @@
 
     sampler = DiffusionSampler.from_checkpoint('dcgrasp_ros/weights/dcgrasp')
     out = sampler.sample(bps (1|N, 4096), rest_vertices (N, S, 3), direction (N, 3), root_distance (N,),
-                         ddim_steps=10, guidance_shape=1.0, guidance_pose=2.0, generator=g)
+                         ddim_steps=6, guidance_shape=1.0, guidance_pose=2.0, generator=g)
     out.distance_profile (N, k) metres | None (Baseline), out.translation (N, 3) metres,
     out.rot6d (N, 16, 6), out.pose (N, 16, 3) axis-angle (a :class:`SamplerOutput`)
 
@@ -44,8 +44,11 @@ from dcgrasp_ros.core.diffusion.schedule import DDIMScheduler, NoiseSchedule, Sc
 DPGuidanceFn = Callable[[Tensor | None, Tensor, Tensor], Tensor]
 """(distance_profile (N, k) m | None, translation (N, 3) m, rot6d (N, 16, 6)) -> energy (N,)."""
 
-DEFAULT_DDIM_STEPS = 10
-"""DDIM steps of a sampling call (the pipeline's ``PipelineConfig.ddim_steps`` default)."""
+DEFAULT_DDIM_STEPS = 6
+"""DDIM steps of a sampling call (the pipeline's ``PipelineConfig.ddim_steps`` default): 6
+since the pipeline draws twice the candidates it refines (``PipelineConfig.candidate_pool``);
+on the main benchmark 6 steps held and penetrated as well as 10 (issue 14, BENCHMARKS.md
+"Shipped weights v2") at the sampling cost of 10 steps without the pool."""
 DEFAULT_GUIDANCE_SHAPE = 1.0
 DEFAULT_GUIDANCE_POSE = 2.0
 DEFAULT_DP_GUIDANCE_SCALE = 0.05

@@ -168,14 +168,13 @@ class PipelineConfig:
         The mirrored back is moved this much further from the sensor (a thicker,
         penetration-safe estimate; about twice the depth noise of a typical camera).""")
     candidate_pool: int = setting(2, low=1, high=8, description="""
-        Requests with a support plane (all requests with candidate_pool_scope 'all'): draw this
-        many times num_samples candidates and refine the num_samples whose hand and forearm
-        reach least below the plane, then least deep into the object (candidate_pool_rank)
-        (1: off; sampling time grows with it).""")
-    candidate_pool_scope: str = setting('support_plane', choices=POOL_SCOPES,
-                                        description="""
-        Which requests draw the candidate pool: 'support_plane' (default, those with a table)
-        or 'all' (complete clouds too; measured as an option for issue 14, not the default).""")
+        Draw this many times num_samples candidates and refine the num_samples whose hand and
+        forearm reach least below the support plane (when one is given), then least deep into
+        the object (candidate_pool_rank) (1: off; sampling time grows with it).""")
+    candidate_pool_scope: str = setting('all', choices=POOL_SCOPES, description="""
+        Which requests draw the candidate pool: 'all' (default; complete clouds too, issue 14:
+        the refined grasps held better and penetrated less) or 'support_plane' (only requests
+        with a table).""")
     candidate_pool_rank: str = setting('depth', choices=POOL_RANKS, description="""
         After the table, the pool prefers: 'depth' the least deep candidates; 'wrench' those
         not deeper than 1 cm, then the most stable intended contacts (Ferrari-Canny epsilon).""")

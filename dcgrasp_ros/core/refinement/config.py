@@ -19,7 +19,8 @@ class RefinementConfig:
     The paper gives delta = 5000; it does not publish the weights, which were chosen here so
     that 1 mm of profile error, 1 mm of root-distance error, ~0.03 rad of local-joint drift and
     ~0.2 mm of excess penetration cost about the same; the root weight was raised to 3 with
-    the contact attraction (issue 14).
+    the contact attraction (issue 14), and to 6 with ``tau_col`` = 1 mm and the corpus-v2
+    weights.
     """
 
     iterations: int = setting(30, low=0, high=100000, unit='steps', description="""
@@ -38,10 +39,10 @@ class RefinementConfig:
         Fall-off of the distance-aware weights w_i = exp(-delta D_hat_i^2), per m^2 (paper).""")
     w_ge: float = setting(1.0, low=0.0, description="""
         Weight of L_ge (the grasp energy; 1 as in the paper's Eq. 9).""")
-    w_root: float = setting(3.0, low=0.0, description="""
+    w_root: float = setting(6.0, low=0.0, description="""
         Weight of L_root (m^2); 3 since the contact attraction (``w_contact``) pulls the hand
-        towards the surface: the root distance then held as before (BENCHMARKS.md region
-        peers).""")
+        towards the surface, 6 since the tighter ``tau_col`` pushes it further out (issue 14:
+        r-Dist 5.4 -> 4.2 mm on the peers protocol; BENCHMARKS.md, "Shipped weights v2").""")
     w_reg: float = setting(1e-3, low=0.0, description='Weight of L_reg (rad^2).')
     w_col: float = setting(20.0, low=0.0, description="""
         Weight of L_col (sum of squared excess depths, m^2).""")
@@ -82,8 +83,10 @@ class RefinementConfig:
         large, soon stale gradient.""")
     momentum: float = setting(0.7, low=0.0, high=1.0, open_high=True, description="""
         First-moment decay of the optimiser (Adam's beta1).""")
-    tau_col: float = setting(0.002, low=0.0, unit='m', description="""
-        Penetration tolerance tau_col (m); only depth beyond it is penalised.""")
+    tau_col: float = setting(0.001, low=0.0, unit='m', description="""
+        Penetration tolerance tau_col (m); only depth beyond it is penalised. 1 mm since the
+        corpus-v2 weights (issue 14): their candidates sit closer to the object, and at 2 mm
+        the refined grasps kept more intersection volume (BENCHMARKS.md, "Shipped weights v2").""")
     tol: float = setting(0.005, low=0.0, description="""
         Early stopping: a candidate has converged when its best L_opt improved by less than
         ``tol`` (relative) + ``abs_tol`` over the last ``patience`` steps.""")
