@@ -514,10 +514,10 @@ def model_card_training_data(sources: dict) -> str:
         f'procedural objects** of {c["families"]} families',
         f'({c["family_words"]}),',
         f'{c["types"]} grasp types ({c["type_words"]}), found by',
-        f'optimisation and {c["filters"]}.'
-        + (f' Each object is also seen by {_word(c["views"])} virtual depth views; '
-           f'{_pct(t["tc"].get("view_share") or 0.0)} of the training samples read a view instead of the '
-           'full object (issue 13).' if c['views'] and t['tc'].get('view_share') else ''),
+        f'optimisation and {c["filters"]}.',
+        *([f'Each object is also seen by {_word(c["views"])} virtual depth views; '
+           f'{_pct(t["tc"].get("view_share") or 0.0)} of the training samples read a view',
+           'instead of the full object (issue 13).'] if c['views'] and t['tc'].get('view_share') else []),
         'Shapes β: 80 % N(0, I), 20 % U[-3, 3]. None of the evaluation objects',
         '(mug, can, smartphone, apple, doorknob, torus) or their generator is used. '
         f'{_pct(t["tc"]["val_fraction"])} of the',

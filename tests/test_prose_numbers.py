@@ -48,15 +48,15 @@ def test_prose_regions_exist_and_match_their_sources(mcm):
 
 
 @pytest.mark.parametrize('path, typed, edited', [
-    (README, '**56,749 grasps on 900 objects', '**56,750 grasps on 900 objects'),
-    (README, 'acceptance 49 %', 'acceptance 50 %'),
+    (README, '**27,510 grasps on 540 objects', '**27,511 grasps on 540 objects'),
+    (README, 'acceptance 40 %', 'acceptance 41 %'),
     (README, '7 MB each', '8 MB each'),
-    (README, '(57k grasps on 900', '(58k grasps on 900'),
-    (README, '19 % of 16 grasps at 70 %', '20 % of 16 grasps at 70 %'),
+    (README, '(28k grasps on 540', '(29k grasps on 540'),
+    (README, '6 % of 16 grasps at 70 %', '7 % of 16 grasps at 70 %'),
     (MODEL_CARD, '| 1.85 M |', '| 1.9 M |'),
-    (MODEL_CARD, '4579 × 256', '4600 × 256'),
-    (MODEL_CARD, '0.471 / 0.446', '0.47 / 0.44'),
-    (MODEL_CARD, '(5,555 grasps)', '(5,500 grasps)'),
+    (MODEL_CARD, '5928 × 256', '5900 × 256'),
+    (MODEL_CARD, '0.481 / 0.466', '0.48 / 0.46'),
+    (MODEL_CARD, '(2,573 grasps)', '(2,500 grasps)'),
     (MODEL_CARD, 'short CPU training run (25 min)', 'short CPU training run (30 min)'),
 ])
 def test_a_prose_number_typed_by_hand_is_caught(mcm, tmp_path, path, typed, edited):
@@ -117,10 +117,10 @@ def _with_pen(summary: dict, pen_by_scale: dict) -> dict:
 def test_torus_sentence_follows_the_cells(mcm):
     sentence = mcm.readme_torus_limits
     committed = sentence(_summary())
-    assert ('(Pen 1 cm 19 % of 16 grasps at 70 %, 6 % of 16 grasps at 80 % torus scale, '
+    assert ('(Pen 1 cm 6 % of 16 grasps at 70 %, 6 % of 16 grasps at 80 % torus scale, '
             '0 % at 90-120 %)') in committed
     one = sentence(_with_pen(_summary(), {0.8: 0.0}))
-    assert '(Pen 1 cm 19 % of 16 grasps at 70 % torus scale, 0 % at 80-120 %)' in one
+    assert '(Pen 1 cm 6 % of 16 grasps at 70 % torus scale, 0 % at 80-120 %)' in one
     gap = sentence(_with_pen(_summary(), {0.8: 0.0, 1.0: 12.5}))
     assert '0 % at 80, 90, 110, 120 %' in gap
     clean = sentence(_with_pen(_summary(), {0.7: 0.0, 0.8: 0.0}))
@@ -181,17 +181,20 @@ def test_torus_cells_are_reproduced_by_the_benchmark_code(mcm, tmp_path):
 def test_two_stage_training_prose_follows_the_warm_start(mcm, tmp_path):
     """A checkpoint fine-tuned on corpus v2 from the v1 run (``dcgrasp train --init-from``):
     the prose names both corpora (found by their build signatures) and both training stages."""
+    v1 = json.loads((REPO / 'docs' / 'corpus' / 'manifest_summary.json').read_text())
     v2 = json.loads((REPO / 'docs' / 'corpus' / 'v2' / 'manifest_summary.json').read_text())
     weights = tmp_path / 'weights'
-    for name in ('dcgrasp', 'baseline'):
+    for name, v1_steps in (('dcgrasp', 4579), ('baseline', 4874)):
         (weights / name).mkdir(parents=True)
         config = json.loads((REPO / 'dcgrasp_ros' / 'weights' / name / 'config.json').read_text())
         prior = copy.deepcopy(config['training_summary'])
+        prior.update(steps=v1_steps, num_train_samples=51_194, num_val_samples=5_555)
+        prior['train_config'].update(view_share=0.0, init_from='')
         ts = config['training_summary']
         ts.update(steps=5873, wall_s=1502.0, train_loss=0.425, val_loss=0.418, num_train_samples=24_937,
                   num_val_samples=2_573)
         ts['train_config'].update(lr=5e-4, view_share=0.3, init_from='/somewhere/dcgrasp')
-        ts['warm_start'] = {'training_data_version': config['training_data_version'], 'training_summary': prior}
+        ts['warm_start'] = {'training_data_version': f'corpus-v1-{v1["signature"]}', 'training_summary': prior}
         config['training_data_version'] = f'corpus-v1-{v2["signature"]}'
         (weights / name / 'config.json').write_text(json.dumps(config))
         shutil.copy(REPO / 'dcgrasp_ros' / 'weights' / name / 'model.safetensors', weights / name)
@@ -208,6 +211,19 @@ def test_two_stage_training_prose_follows_the_warm_start(mcm, tmp_path):
     assert '(57k + 28k grasps on 900 + 540 procedural objects)' in regions['readme']['corpus-limits']
     assert '**Corpus v2**' in regions['readme']['corpus-summary']
     assert '(57k + 28k grasps, 900 + 540' in regions['model_card']['model-limits-corpus']
+
+
+def test_single_stage_prose_names_the_corpus_of_the_shipped_weights(mcm):
+    """The shipped weights were trained in one stage on corpus v2: the prose links its report,
+    its filters and views, and the v2 run directories."""
+    src = mcm.load_sources()
+    assert [c['preset']['name'] for c in src['corpora']] == ['v2']
+    regions = mcm.expected_regions(_summary(), mcm.load_paper_tables(), src)
+    data = regions['model_card']['model-training-data']
+    assert '`docs/corpus/v2/README.md`' in data and 'force closure' in data and 'virtual depth views' in data
+    run = regions['model_card']['model-training-run']
+    assert '--data data/corpus_v2 --out runs/dcgrasp_v4' in run and '`runs/baseline_v4`' in run
+    assert '(docs/corpus/v2/README.md)' in regions['readme']['corpus-summary']
 
 
 def test_a_checkpoint_whose_corpus_has_no_summary_is_refused(mcm, tmp_path):
