@@ -9,15 +9,17 @@ Distance Profiles, in the object-centric frame.
 
 Both follow :class:`CandidateSource`; the pipeline refines whatever a source gives.
 
-:func:`pooled_candidates` (``PipelineConfig.candidate_pool``, requests with a support plane):
+:func:`pooled_candidates` (``PipelineConfig.candidate_pool``; every request with the default
+``candidate_pool_scope = 'all'``, only those with a support plane with ``'support_plane'``):
 the source draws ``pool x N`` candidates and the N whose hand and forearm reach least below the
-plane, then least deep into the object, are refined. The model knows nothing of the table, so
-many of its candidates put fingers through it, and the refinement then had to lift the whole
-hand (single-view protocol, pool 2: Pen 5 mm 19.1 -> 13.7 %, r-Dist 21.1 -> 17.3 mm, F-Con
-97.4 -> 98.1 %; BENCHMARKS.md region single-view). Options, not the defaults
-(``candidate_pool_scope = 'all'``, ``candidate_pool_rank = 'wrench'``): pool complete clouds
-too, and rank by the stability of the intended contacts (BENCHMARKS.md, "Candidate pool on
-complete clouds").
+plane (when there is one), then least deep into the object, are refined. The model knows
+nothing of the table, so many of its candidates put fingers through it, and the refinement
+then had to lift the whole hand (single-view protocol, pool 2: Pen 5 mm 19.1 -> 13.7 %, r-Dist
+21.1 -> 17.3 mm, F-Con 97.4 -> 98.1 %; BENCHMARKS.md region single-view); on complete clouds
+the refined shallower half held better and penetrated less (issue 14: simulation 2.98 -> 1.54
+cm with the corpus-v2 weights; BENCHMARKS.md, "Shipped weights v2"). An option, not the
+default: ``candidate_pool_rank = 'wrench'`` ranks by the stability of the intended contacts
+(BENCHMARKS.md, "Candidate pool on complete clouds").
 """
 from __future__ import annotations
 
