@@ -46,17 +46,21 @@ def parse_pipeline_overrides(items: Iterable[str]) -> Tuple[Tuple[str, Any], ...
         if not sep or name not in known:
             raise ValueError(f'--set {item!r}: expected FIELD=VALUE with FIELD one of '
                              f'{", ".join(sorted(known))}')
-        value: Any = {'true': True, 'false': False}.get(text.strip().lower(), text)
-        for kind in (int, float):
-            if isinstance(value, bool):
-                break
-            try:
-                value = kind(text)
-                break
-            except ValueError:
-                continue
-        out.append((name, value))
+        out.append((name, _override_value(text)))
     return tuple(out)
+
+
+def _override_value(text: str) -> Any:
+    """``true``/``false`` (any case) -> bool, else an int, else a float, else the text."""
+    flag = {'true': True, 'false': False}.get(text.strip().lower())
+    if flag is not None:
+        return flag
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
 def make_pipeline_config(checkpoint: Optional[str | os.PathLike], device: str, bench: BenchmarkConfig,
