@@ -342,3 +342,32 @@ def test_warm_start_refuses_another_model_size(tiny_checkpoint, tmp_path):
     cfg = replace(base, model=replace(base.model, width=base.model.width * 2))
     with pytest.raises(ValueError, match='init_from.*width'):
         train(cfg, corpus, tmp_path / 'bad', resume=False, progress=False)
+
+
+# ------------------------------------------------------------------------------------------
+# Contact-rich training (TrainConfig.min_vcon_pct, issue 14)
+# ------------------------------------------------------------------------------------------
+def test_min_vcon_trains_only_on_contact_rich_grasps(tmp_path):
+    from dataclasses import asdict
+    from dcgrasp_ros.core.training.trainer import Trainer
+    c = asdict(synthetic_corpus(24, num_objects=6, seed=0))
+    vcon = np.linspace(0.0, 40.0, 24).astype(np.float32)
+    c['quality'] = {'vcon_pct': vcon}
+    cfg = preset_config('tiny', steps=1, batch_size=4, min_vcon_pct=20.0)
+    t = Trainer(cfg, c, tmp_path / 'rich', resume=False, progress=False, rank=0, world=1,
+                device=torch.device('cpu'))
+    full = Trainer(preset_config('tiny', steps=1, batch_size=4), c, tmp_path / 'all', resume=False,
+                   progress=False, rank=0, world=1, device=torch.device('cpu'))
+    kept = t.train_idx.numpy()
+    assert len(kept) > 0 and (vcon[kept] >= 20.0).all()
+    assert set(kept) == {int(i) for i in full.train_idx if vcon[int(i)] >= 20.0}
+    assert torch.equal(t.val_idx, full.val_idx)                   # validation keeps every grasp
+    with pytest.raises(ValueError, match='min_vcon_pct'):
+        Trainer(preset_config('tiny', steps=1, min_vcon_pct=50.0), c, tmp_path / 'none', resume=False,
+                progress=False, rank=0, world=1, device=torch.device('cpu'))
+    c.pop('quality')
+    with pytest.raises(ValueError, match='no per-grasp V-Con'):
+        Trainer(cfg, c, tmp_path / 'noq', resume=False, progress=False, rank=0, world=1,
+                device=torch.device('cpu'))
+    with pytest.raises(ValueError, match='min_vcon_pct'):
+        TrainConfig(min_vcon_pct=100.0)

@@ -2,7 +2,7 @@
 
     dcgrasp train --data data/corpus --out runs/NAME [--config small|default|large] [--steps N]
                   [--resume] [--seed K] [--device cpu|cuda] [--baseline] [--time-budget SECONDS]
-                  [--view-share P] [--init-from CHECKPOINT]
+                  [--view-share P] [--min-vcon PCT] [--init-from CHECKPOINT]
 
 Several processes: `torchrun --nproc_per_node=P -m dcgrasp_ros.cli train ...` (DDP).
 """
@@ -40,6 +40,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--view-share', type=float, default=None, metavar='P',
                    help='share of samples read through a single-view code of their object (corpus v2 '
                         'views, issue 13); 0 = full clouds only (default: 0)')
+    p.add_argument('--min-vcon', type=float, default=None, metavar='PCT',
+                   help='train only on grasps with at least this V-Con (percent of hand vertices '
+                        'within 1 cm, from the corpus quality; issue 14); validation keeps all '
+                        '(default: 0, every grasp)')
     p.add_argument('--init-from', default=None, metavar='CHECKPOINT',
                    help='start from this checkpoint\'s weights and normalisation (a warm start, e.g. '
                         'the shipped weights fine-tuned on a new corpus); same model config and hand')
@@ -66,6 +70,8 @@ def run(args) -> int:
             overrides[name] = getattr(args, name)
     if args.view_share is not None:
         overrides['view_share'] = float(args.view_share)
+    if args.min_vcon is not None:
+        overrides['min_vcon_pct'] = float(args.min_vcon)
     if args.init_from:
         overrides['init_from'] = str(Path(args.init_from).resolve())
     if args.time_budget is not None:

@@ -50,6 +50,10 @@ class TrainConfig:
     hand_model: str = 'builtin'        # load_hand_model source (rest vertices from shape)
     view_share: float = 0.0            # share of samples read through one of their object's
                                        # single-view codes (corpus v2 views; issue 13)
+    min_vcon_pct: float = 0.0          # > 0: train only on grasps whose V-Con (corpus quality
+                                       # 'vcon_pct', percent of hand vertices within 1 cm) is at
+                                       # least this (issue 14: contact-rich grasps); validation
+                                       # keeps every grasp of its held-out objects
     init_from: str = ''                # a checkpoint directory: start from its EMA weights and keep its
                                        # normalisation (a warm start; same model config, hand and BPS)
 
@@ -65,6 +69,8 @@ class TrainConfig:
         for n in ('min_lr_ratio', 'ema_decay'):
             if not 0.0 <= getattr(self, n) <= 1.0:
                 raise ValueError(f'TrainConfig.{n}={getattr(self, n)}: expected in [0, 1]')
+        if not 0.0 <= self.min_vcon_pct < 100.0:
+            raise ValueError(f'TrainConfig.min_vcon_pct={self.min_vcon_pct}: expected in [0, 100) percent')
         if not 0.0 <= self.view_share <= 1.0:
             raise ValueError(f'TrainConfig.view_share={self.view_share}: expected in [0, 1]')
         for n in ('p_drop_shape', 'p_drop_pose', 'val_fraction'):

@@ -32,13 +32,14 @@ import os
 from pathlib import Path
 import time
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from dcgrasp_ros.core.diffusion.checkpoint import load_checkpoint, read_checkpoint_config, save_checkpoint
 from dcgrasp_ros.core.diffusion.model import Denoiser, DenoiserConfig, count_parameters
 from dcgrasp_ros.core.diffusion.schedule import NoiseSchedule
-from dcgrasp_ros.core.training.arrays import (Normalization, ShardedBatches, TrainingArrays,
+from dcgrasp_ros.core.training.arrays import (Normalization, ShardedBatches, TrainingArrays, corpus_value,
                                               compute_normalization, corpus_bps_basis, corpus_bps_params,
                                               gather_batch, prepare_arrays, split_by_object, view_choice)
 from dcgrasp_ros.core.training.config import TrainConfig
@@ -170,6 +171,8 @@ class Trainer:
         arrays, self.model_cfg = prepare_arrays(self.corpus, model_cfg, hand_model=config.hand_model,
                                                 cache_dir=out_dir / 'cache' if self.is_main else None)
         self.train_idx, self.val_idx = split_by_object(arrays.object_id, config.val_fraction, config.seed)
+        if config.min_vcon_pct > 0:
+            self.train_idx = contact_rich(self.corpus, self.train_idx, config.min_vcon_pct)
         state = self._load_state(resume)
         init_weights = None
         if state is not None:
@@ -445,6 +448,21 @@ def _warm_start(path: str, meta: dict, model_cfg: DenoiserConfig, hand_model_id:
                   'training_data_version': ckpt.training_data_version, 'git_revision': ckpt.git_revision,
                   'training_summary': prior}
     return state, Normalization(ckpt.target_mean.cpu(), ckpt.target_std.cpu(), cond), provenance
+
+
+def contact_rich(corpus, idx: Tensor, min_vcon_pct: float) -> Tensor:
+    """The rows of ``idx`` whose corpus V-Con (``quality['vcon_pct']``) is at least
+    ``min_vcon_pct``; a clear error when the corpus has no V-Con or nothing is left."""
+    quality = corpus_value(corpus, 'quality') or {}
+    vcon = quality.get('vcon_pct')
+    if vcon is None or not np.isfinite(np.asarray(vcon, np.float64)).any():
+        raise ValueError('TrainConfig.min_vcon_pct: the corpus has no per-grasp V-Con '
+                         "(quality 'vcon_pct'); build it with this version or set 0")
+    keep = torch.from_numpy(np.asarray(vcon, np.float64) >= min_vcon_pct)[idx]
+    if not bool(keep.any()):
+        raise ValueError(f'TrainConfig.min_vcon_pct={min_vcon_pct}: no training grasp has that much '
+                         f'contact (corpus V-Con max {np.nanmax(vcon):.1f} %)')
+    return idx[keep]
 
 
 def _load_corpus(corpus_dir):
