@@ -101,9 +101,11 @@ dcgrasp:
     # of 'mirror', 'none'.
     view_completion: 'mirror'
     # The mirrored back is moved this much further from the sensor (a thicker,
-    # penetration-safe estimate; about twice the depth noise of a typical camera). Accepted:
-    # number in [0.0, 0.02] m.
-    view_completion_margin_m: 0.003
+    # penetration-safe estimate). 6 mm since the centre plane is found on world-horizontal
+    # slices (issue 13 single-view protocol: Pen 1 cm 3.3 -> 2.3 %, F-Con 98.1 -> 98.6 %; 3 mm
+    # let fingers into the hidden back, 9 mm put a published grasp 25 mm deep; BENCHMARKS.md,
+    # "Direction term and the single-view centre"). Accepted: number in [0.0, 0.02] m.
+    view_completion_margin_m: 0.006
     # Draw this many times num_samples candidates and refine the num_samples whose hand and
     # forearm reach least below the support plane (when one is given), then least deep into
     # the object (candidate_pool_rank) (1: off; sampling time grows with it). Accepted:
@@ -159,6 +161,12 @@ dcgrasp:
       w_col: 20.0
       # Weight of the joint-limit violation (rad^2). Accepted: number >= 0.0.
       w_limit: 0.1
+      # Weight of L_dir, the requested hand direction kept (``2 (1 - cos angle)``, about the
+      # squared angle in rad^2; needs the request's direction); 0: off, the paper's energy.
+      # 0.05 took the peers protocol's Angle from 3.98 to 2.29 deg with the same penetration
+      # and holding (0.2: 1.05 deg, but the simulated displacement rose; BENCHMARKS.md,
+      # "Direction term"). Accepted: number >= 0.0.
+      w_dir: 0.05
       # Weight of L_table (sum of squared depths below the support plane of the loop's hand
       # vertices and of the forearm capsule, m^2); active only when a support plane is given.
       # Accepted: number >= 0.0.

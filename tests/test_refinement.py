@@ -494,3 +494,37 @@ def test_tilt_keeps_the_contacts_and_levels_the_forearm(hand, sphere, good):
     assert k > 0 and torch.allclose(c0, c2, atol=1e-5)
     d0 = torch.cdist(v0, v0)                                         # rigid: distances kept
     assert float((torch.cdist(v2, v2) - d0).abs().max()) < 1e-4
+
+
+def test_only_dir_turns_the_hand_to_the_requested_direction(hand, sphere, good):
+    """L_dir (w_dir, issue 14) rotates the hand onto a requested direction 15 deg away; with
+    w_dir 0 or without a direction the refinement is the paper's."""
+    from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix
+    from dcgrasp_ros.core.hand.model import hand_direction
+    from dcgrasp_ros.core.refinement.energy import rest_direction
+    pts, nrm = sphere
+    t, p, beta, prof, rd = good
+    with torch.no_grad():
+        d0 = hand_direction(hand(t, p, beta).vertices, hand)
+    # the rest direction rotated by the global orientation is the posed hand's, within degrees
+    approx = (axis_angle_to_matrix(p[:, 0]) @ rest_direction(hand, beta)[..., None])[..., 0]
+    assert float(torch.rad2deg(torch.acos((approx * d0).sum(-1).clamp(-1, 1))).max()) < 5.0
+    axis = torch.linalg.cross(d0, torch.tensor([[0.3, -0.5, 0.8]]).expand_as(d0))
+    axis = axis / axis.norm(dim=1, keepdim=True)
+    want = (axis_angle_to_matrix(axis * math.radians(15.0)) @ d0[..., None])[..., 0]
+
+    def angle(res):
+        with torch.no_grad():
+            d = hand_direction(hand(res.translation, res.pose, beta).vertices, hand)
+        return torch.rad2deg(torch.acos((d * want).sum(-1).clamp(-1, 1)))
+    far = torch.full_like(prof, FAR)
+    turned = refine(hand, t, p, beta, far, rd, pts, nrm, only('dir', weight=1.0, w_contact=0.0),
+                    target_direction=want)
+    assert float(angle(turned).max()) < 3.0, angle(turned)
+    off = refine(hand, t, p, beta, far, rd, pts, nrm, only('dir', weight=0.0, w_contact=0.0),
+                 target_direction=want)
+    plain = refine(hand, t, p, beta, far, rd, pts, nrm, only('dir', weight=0.0, w_contact=0.0))
+    assert torch.equal(off.pose, plain.pose) and float(angle(plain).min()) > 10.0
+    assert float(turned.losses['dir'].max()) < 0.01 and float(plain.losses['dir'].abs().max()) == 0.0
+    with pytest.raises(ValueError, match='target_direction'):
+        refine(hand, t, p, beta, far, rd, pts, nrm, target_direction=torch.zeros(4, 3))

@@ -98,6 +98,23 @@ def cylinder_front(n=3000, seed=0):
             np.stack([np.cos(a), np.sin(a), np.zeros(n)], 1))
 
 
+def test_centre_depth_of_a_sphere_seen_from_above():
+    """A camera looking down at 45 deg on a sphere resting on a table: the slices follow the
+    table normal, not the tilted image vertical, so the centre's depth along the horizontal
+    mirror normal is the sphere's (the image-vertical slices put it 1.6-3.1 cm too deep on
+    the evaluation apple)."""
+    view = np.array([0.35, 0.0, 0.35])                         # 45 deg above, on +x
+    pts, nrm = fibonacci_sphere(6000, R)
+    seen = ((view - pts) * nrm).sum(1) > 0.05 * np.linalg.norm(view - pts, axis=1)
+    table = [0.0, 0.0, 1.0, R]                                 # the sphere rests on z = -R
+    rays = ViewRays(pts[seen], view, support_plane=table)
+    np.testing.assert_allclose(rays.mirror_normal, [-1.0, 0.0, 0.0], atol=0.05)
+    assert abs(rays.mirror_offset - 0.0) < 0.003, rays.mirror_offset
+    back, _ = rays.back_surface(nrm[seen])
+    assert len(back) > 0.3 * seen.sum()                        # the hidden back is completed
+    assert np.percentile(np.abs(np.linalg.norm(back, axis=1) - R), 90) < 0.006
+
+
 def test_back_surface_completes_a_cylinder_seen_from_one_side():
     """The mirrored front is the hidden half of the cylinder, normals outward; a margin moves
     it further from the sensor (thicker, never thinner)."""

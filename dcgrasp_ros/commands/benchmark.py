@@ -49,7 +49,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument('--no-progress', action='store_true', help='no progress bars')
     p.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
                    help='a PipelineConfig field for every pipeline of the run, e.g. '
-                        'candidate_pool_scope=all, or refinement.FIELD=VALUE (repeatable; not with --single-view)')
+                        'candidate_pool_scope=all, or refinement.FIELD=VALUE (repeatable; also with --single-view)')
     p.add_argument('--single-view', action='store_true',
                    help='run the single-view protocol instead (a virtual depth camera, grasps scored against '
                         'the full mesh; out/benchmark-single-view; with --quick: the mug, 2 directions)')
@@ -72,6 +72,9 @@ def _run_single_view(args, md: Optional[Path]) -> int:
             cfg = quick_single_view_config(args.seed) if args.quick else SingleViewConfig(seed=int(args.seed))
             if args.samples_per_request is not None:
                 cfg = replace(cfg, samples_per_request=int(args.samples_per_request))
+            if args.set:
+                from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
+                cfg = replace(cfg, pipeline_overrides=parse_pipeline_overrides(args.set))
             out = args.out if args.out != 'out/benchmark' else 'out/benchmark-single-view'
             result = run_single_view(cfg, checkpoint=args.checkpoint, device=device, out_dir=out,
                                      command_line='dcgrasp benchmark ' + ' '.join(
@@ -168,10 +171,6 @@ def run(args) -> int:
     md = Path(args.update_benchmarks_md) if args.update_benchmarks_md else None
     figures = _figures_dir(args, md)
     if args.single_view:
-        if args.set:
-            print('dcgrasp benchmark: --set applies to the main protocol, not to --single-view',
-                  file=sys.stderr)
-            return 2
         return _run_single_view(args, md)
     if args.report_only:
         _report(Path(args.report_only), args, md, figures, print_sections=True)

@@ -129,6 +129,7 @@ class SingleViewConfig:
     rows: Tuple[str, ...] = ('GE-opt',)    # add 'Init' to measure the candidates too (slower)
     pass_viewpoint: bool = True            # give requests the viewpoint / the table plane when
     pass_plane: bool = True                # GraspRequest has the field (False: an ablation)
+    pipeline_overrides: Tuple[Tuple[str, object], ...] = ()   # (PipelineConfig field, value), --set
     seed: int = 0
 
     def __post_init__(self):
@@ -155,7 +156,7 @@ class SingleViewConfig:
             samples_per_request=int(self.samples_per_request), num_points=int(self.num_points),
             controls=self.controls, refinement_iterations=self.refinement_iterations,
             expensive_per_request=0, simulation=False, intersection_volume=False,
-            time_budget_s=None, seed=int(self.seed))
+            time_budget_s=None, pipeline_overrides=tuple(self.pipeline_overrides), seed=int(self.seed))
 
 
 def quick_single_view_config(seed: int = 0) -> SingleViewConfig:

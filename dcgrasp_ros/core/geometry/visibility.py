@@ -241,8 +241,16 @@ def centre_depth(rays: ViewRays, pts: np.ndarray, m: np.ndarray) -> float:
     least-squares fit): a solid of revolution about the vertical, a sphere or a box seen
     across an edge gives arcs centred on its axis. A slice that is no arc (less deep than a
     fifth of its half width, or a fitted radius much larger than its half width: a flat face)
-    gives its deepest point instead (a thin slab). The median over the slices, weighted by their points."""
+    gives its deepest point instead (a thin slab). The median over the slices, weighted by their points.
+    With a support plane (``m`` then horizontal) the slices are horizontal in the world, along
+    the table normal: slices along the image's vertical of a camera looking down at the object
+    are tilted, and a tilted slice of a round object is no circle in (lateral, depth) (an
+    apple seen from 40-55 deg had its centre estimated 1.6-3.1 cm too deep)."""
     e2 = rays.e2
+    if rays.plane is not None:
+        up = _unit(rays.plane[:3])
+        if abs(float(up @ m)) < 1e-6:
+            e2 = up
     e1 = _unit(np.cross(e2, m))
     x, y, h = pts @ e1, pts @ m, pts @ e2
     row = np.floor(h / (3.0 * max(rays.spacing, 1e-6) * float(np.median(rays.depth)))).astype(np.int64)

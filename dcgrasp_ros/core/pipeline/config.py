@@ -163,10 +163,13 @@ class PipelineConfig:
         Single views (a viewpoint and no normals): 'mirror' adds the plausible hidden back (the
         observed points mirrored about the object's centre plane) to the cloud the model and
         the refinement see; 'none': the observed surface only (core.pipeline.scene).""")
-    view_completion_margin_m: float = setting(0.003, low=0.0, high=0.02, unit='m',
+    view_completion_margin_m: float = setting(0.006, low=0.0, high=0.02, unit='m',
                                               description="""
         The mirrored back is moved this much further from the sensor (a thicker,
-        penetration-safe estimate; about twice the depth noise of a typical camera).""")
+        penetration-safe estimate). 6 mm since the centre plane is found on world-horizontal
+        slices (issue 13 single-view protocol: Pen 1 cm 3.3 -> 2.3 %, F-Con 98.1 -> 98.6 %;
+        3 mm let fingers into the hidden back, 9 mm put a published grasp 25 mm deep;
+        BENCHMARKS.md, "Direction term and the single-view centre").""")
     candidate_pool: int = setting(2, low=1, high=8, description="""
         Draw this many times num_samples candidates and refine the num_samples whose hand and
         forearm reach least below the support plane (when one is given), then least deep into

@@ -350,7 +350,7 @@ class GraspPipeline:
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
                      controls.root_distance, cloud.points, cloud.normals, config=rcfg,
                      generator=gen, points_fps_ordered=cloud.fps_ordered, progress=progress,
-                     support_plane=plane, viewpoint=view)
+                     support_plane=plane, viewpoint=view, target_direction=controls.direction)
         t_ref = time.perf_counter()
         notify(progress, 'metrics', 0.0)
         final, init, metrics = self._metrics(cand, res, controls, cloud, view)

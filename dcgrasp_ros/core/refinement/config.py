@@ -47,6 +47,12 @@ class RefinementConfig:
     w_col: float = setting(20.0, low=0.0, description="""
         Weight of L_col (sum of squared excess depths, m^2).""")
     w_limit: float = setting(0.1, low=0.0, description='Weight of the joint-limit violation (rad^2).')
+    w_dir: float = setting(0.05, low=0.0, description="""
+        Weight of L_dir, the requested hand direction kept (``2 (1 - cos angle)``, about the
+        squared angle in rad^2; needs the request's direction); 0: off, the paper's energy.
+        0.05 took the peers protocol's Angle from 3.98 to 2.29 deg with the same penetration
+        and holding (0.2: 1.05 deg, but the simulated displacement rose; BENCHMARKS.md,
+        "Direction term").""")
     w_table: float = setting(100.0, low=0.0, description="""
         Weight of L_table (sum of squared depths below the support plane of the loop's hand
         vertices and of the forearm capsule, m^2); active only when a support plane is given.""")

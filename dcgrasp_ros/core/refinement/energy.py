@@ -62,6 +62,12 @@ penetration measures built on the same robust signed distance.
   (``D_hat < contact_target_m``, weights ``w_i``): a gap there costs more than an equal
   penetration within ``tau_col``, so that removing penetration does not pull the contacts
   away from the surface (what made the refined grasps hold worse than the candidates).
+* ``L_dir`` (weight ``w_dir``, issue 14; only when the requested direction is given): keeps
+  the hand direction on the request, ``2 (1 - <R u, d_req>)`` (about the squared angle, rad^2),
+  ``R`` the global rotation and ``u`` the unit direction of the candidate's hand with zero
+  pose (dorsal wrist -> dorsal knuckle, ``hand.model.hand_direction``; both vertices sit on
+  the palm, so the finger joints barely move it). The paper's energy has no direction term;
+  the diffusion prior alone kept the direction 4-5 deg off on the training-like objects.
 
 Only the k profile vertices and a fixed farthest-point subset of ``num_collision_vertices``
 further hand vertices (:func:`collision_vertex_ids`) are skinned (``hand.skin.SubsetSkin``).
@@ -77,7 +83,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dcgrasp_ros.core.common.constants import NUM_BETAS
+from dcgrasp_ros.core.common.constants import NUM_BETAS, NUM_JOINTS
 from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix
 from dcgrasp_ros.core.geometry import farthest_point_indices, neighbour_plane_distance, plane_distance
 from dcgrasp_ros.core.hand.skin import SubsetSkin
@@ -86,7 +92,7 @@ from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 __all__ = ['LOSS_NAMES', 'GraspEnergy', 'collision_vertex_ids', 'robust_signed_distance',
            'penetration_depth', 'max_penetration', 'vertex_depths']
 
-LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'table', 'hidden', 'contact', 'total')
+LOSS_NAMES = ('ge', 'root', 'reg', 'col', 'limit', 'table', 'hidden', 'contact', 'dir', 'total')
 """Keys of the energy's terms (each a ``(B,)`` tensor, unweighted terms + weighted total)."""
 
 _NO_HIT_M = 1e3
@@ -195,6 +201,18 @@ def _in_box(verts: Tensor, points: Tensor) -> Tensor:
     return ((verts >= lo) & (verts <= hi)).all(-1)
 
 
+def rest_direction(hand, shape: Tensor) -> Tensor:
+    """(B, 3) unit hand direction (``hand.model.hand_direction``) of the hands ``shape
+    (B, 10)`` with zero pose: rotated by the global orientation, the direction of a posed hand
+    up to the small finger-joint effect on its two palm vertices."""
+    from dcgrasp_ros.core.hand.model import hand_direction
+    b = shape.shape[0]
+    with torch.no_grad():
+        zero = torch.zeros(b, NUM_JOINTS, 3, dtype=shape.dtype, device=shape.device)
+        verts = hand(torch.zeros(b, 3, dtype=shape.dtype, device=shape.device), zero, shape).vertices
+    return hand_direction(verts, hand)
+
+
 class GraspEnergy:
     """Evaluates the per-candidate terms of L_opt on the subset hand (the loop's objective).
 
@@ -212,7 +230,8 @@ class GraspEnergy:
     """
 
     def __init__(self, hand, shape, target_profile, target_root, pose_hat, points, normals,
-                 config, query_ids, plane: Tensor | None = None, view=None):
+                 config, query_ids, plane: Tensor | None = None, view=None,
+                 target_direction: Tensor | None = None):
         self.hand = hand
         self.target = target_profile                              # (B, k) metres
         self.target_root = target_root                            # (B,) metres
@@ -235,6 +254,9 @@ class GraspEnergy:
         self._idx_h = self._flat_o = self._b_o = self._pts_o = self._idx_r = None
         self._obj_active = False
         self.plane = plane                                        # (4,) or None
+        self.target_direction = target_direction                  # (B, 3) unit or None
+        self.rest_direction = (None if target_direction is None or config.w_dir <= 0
+                               else rest_direction(hand, shape))  # (B, 3) unit, zero pose
 
     @property
     def collision_neighbours(self) -> Tensor:
@@ -253,6 +275,10 @@ class GraspEnergy:
         e.w_contact = self.w_contact[rows].repeat(n, 1)
         e._ray = e._root_ray = None
         e.shape = self.shape[rows].repeat(n, 1)
+        if self.target_direction is not None:
+            e.target_direction = self.target_direction[rows].repeat(n, 1)
+        if self.rest_direction is not None:
+            e.rest_direction = self.rest_direction[rows].repeat(n, 1)
         e.skin = self.skin.repeated(n, rows)
         e._idx_h = e._idx_r = None
         return e
@@ -337,6 +363,12 @@ class GraspEnergy:
         total = (cfg.w_ge * l_ge + cfg.w_root * l_root + cfg.w_reg * l_reg
                  + cfg.w_col * l_col + cfg.w_limit * l_limit + cfg.w_hidden * l_hidden
                  + cfg.w_contact * l_contact)
+        if self.rest_direction is not None:
+            d = (axis_angle_to_matrix(pose[:, 0]) @ self.rest_direction[..., None])[..., 0]
+            l_dir = 2.0 * (1.0 - (d * self.target_direction).sum(-1))     # (B,) ~ angle^2
+            total = total + cfg.w_dir * l_dir
+        else:
+            l_dir = torch.zeros_like(l_root)
         if self.plane is not None:
             l_table = self._table_term(verts, root, pose)
             total = total + cfg.w_table * l_table
@@ -345,7 +377,7 @@ class GraspEnergy:
         if not terms:
             return total                                           # (B,) the loop's objective
         out = {'ge': l_ge, 'root': l_root, 'reg': l_reg, 'col': l_col, 'limit': l_limit,
-               'table': l_table, 'hidden': l_hidden, 'contact': l_contact, 'total': total}
+               'table': l_table, 'hidden': l_hidden, 'contact': l_contact, 'dir': l_dir, 'total': total}
         return {n: torch.nan_to_num(v, nan=1e6, posinf=1e6, neginf=1e6) for n, v in out.items()}
 
     def _table_term(self, verts: Tensor, root: Tensor, pose: Tensor) -> Tensor:

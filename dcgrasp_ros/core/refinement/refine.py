@@ -90,6 +90,7 @@ class _Problem:
     target_root: Tensor      # (B,) metres
     points: Tensor           # (P, 3) metres, the full cloud
     normals: Tensor          # (P, 3) unit (zero normals stay zero)
+    target_direction: Tensor | None = None   # (B, 3) unit: the requested hand direction
 
 
 def refine(hand, translation, pose, shape, target_profile, target_root_distance, points, normals,
@@ -97,7 +98,7 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
            generator: torch.Generator | None = None, *,
            points_fps_ordered: bool = False,
            progress: ProgressFn | None = None,
-           support_plane=None, viewpoint=None) -> RefinementResult:
+           support_plane=None, viewpoint=None, target_direction=None) -> RefinementResult:
     """Refine candidates against a target Distance Profile and root distance (Sec. 3.3).
 
     hand: a ``HandModel``; translation (B, 3) m; pose (B, 16, 3) axis-angle rad; shape (B, 10);
@@ -117,6 +118,8 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
     ``geometry.visibility.ViewRays`` of ``points``), or None (a complete cloud): adds
     ``L_hidden`` (unknown space behind the observed surface, :mod:`.energy`), and the result's
     ``max_penetration_m`` of vertices in unknown space is their plausible depth.
+    target_direction: the requested hand direction (B, 3) or (3,), or None: with
+    ``config.w_dir`` > 0 adds ``L_dir`` (:mod:`.energy`).
     """
     config = RefinementConfig() if config is None else config
     if not isinstance(config, RefinementConfig):
@@ -131,7 +134,7 @@ def refine(hand, translation, pose, shape, target_profile, target_root_distance,
         torch.set_num_threads(config.cpu_threads)
     try:
         problem = _problem(hand, translation, pose, shape, target_profile, target_root_distance,
-                           points, normals)
+                           points, normals, target_direction)
         plane = None if support_plane is None else torch.as_tensor(
             support_plane, dtype=hand.dtype, device=hand.faces.device).reshape(4)
         view = view_rays(problem.points, viewpoint, support_plane) if config.w_hidden > 0 else None
@@ -217,7 +220,8 @@ def _polish(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
         ids = torch.cat([energy.ids, extra.sort().values])
         sub = GraspEnergy(hand, prob.shape[rows], prob.target_profile[rows],
                           prob.target_root[rows], prob.pose[rows], energy.points,
-                          energy.normals, cfg, ids, energy.plane, energy.view)
+                          energy.normals, cfg, ids, energy.plane, energy.view,
+                          None if prob.target_direction is None else prob.target_direction[rows])
         x0 = stop.best_x[rows]
         total0 = sub(*unpack(x0), refresh=True, terms=False)
     sub_stop = EarlyStopping(total0, x0, cfg)
@@ -227,7 +231,7 @@ def _polish(hand, energy: GraspEnergy, prob: _Problem, cfg: RefinementConfig,
 
 
 def _problem(hand, translation, pose, shape, target_profile, target_root_distance, points,
-             normals) -> _Problem:
+             normals, target_direction=None) -> _Problem:
     """Checked, converted inputs (``ValueError`` naming the field and the accepted shape)."""
     dtype, device = hand.dtype, hand.faces.device
     translation = batch_tensor(translation, 'translation', (3,), dtype, device)
@@ -249,9 +253,18 @@ def _problem(hand, translation, pose, shape, target_profile, target_root_distanc
     points, normals = oriented_cloud(points, normals, dtype, device)
     # unit normals (degenerate zero normals stay zero: they contribute no signed distance)
     normals = normals / normals.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    if target_direction is not None:
+        target_direction = as_tensor(target_direction, 'target_direction', dtype, device)
+        if tuple(target_direction.shape) == (3,):
+            target_direction = target_direction.expand(B, 3)
+        target_direction = batch_tensor(target_direction, 'target_direction', (3,), dtype, device, B)
+        norm = target_direction.norm(dim=1, keepdim=True)
+        if not bool((norm > 1e-9).all()):
+            raise ValueError('target_direction must be non-zero vectors (3,)')
+        target_direction = target_direction / norm
     return _Problem(translation=translation.detach(), pose=pose.detach(), shape=shape,
                     target_profile=target_profile, target_root=target_root, points=points,
-                    normals=normals)
+                    normals=normals, target_direction=target_direction)
 
 
 def _energy(hand, prob: _Problem, cfg: RefinementConfig, generator,
@@ -263,7 +276,7 @@ def _energy(hand, prob: _Problem, cfg: RefinementConfig, generator,
     coll = collision_vertex_ids(hand, cfg.num_collision_vertices)
     query_ids = torch.cat([hand.profile_vertex_ids.to(prob.points.device), coll])  # (k + M,)
     return GraspEnergy(hand, prob.shape, prob.target_profile, prob.target_root, prob.pose, pts,
-                       nrm, cfg, query_ids, plane, view)
+                       nrm, cfg, query_ids, plane, view, prob.target_direction)
 
 
 def _subsample(points: Tensor, normals: Tensor, num: int, ordered: bool,
