@@ -86,6 +86,7 @@ from torch import Tensor
 from dcgrasp_ros.core.common.constants import NUM_BETAS, NUM_JOINTS
 from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix
 from dcgrasp_ros.core.geometry import farthest_point_indices, neighbour_plane_distance, plane_distance
+from dcgrasp_ros.core.hand.model import hand_direction
 from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 
@@ -205,7 +206,6 @@ def rest_direction(hand, shape: Tensor) -> Tensor:
     """(B, 3) unit hand direction (``hand.model.hand_direction``) of the hands ``shape
     (B, 10)`` with zero pose: rotated by the global orientation, the direction of a posed hand
     up to the small finger-joint effect on its two palm vertices."""
-    from dcgrasp_ros.core.hand.model import hand_direction
     b = shape.shape[0]
     with torch.no_grad():
         zero = torch.zeros(b, NUM_JOINTS, 3, dtype=shape.dtype, device=shape.device)
