@@ -147,3 +147,21 @@ def test_a_translated_view_answers_the_same_in_the_new_frame():
     np.testing.assert_array_equal(rays.nearest_back(q), moved.nearest_back(q + t))
     assert abs(moved.plane @ np.r_[q[0] + t, 1.0] - rays.plane @ np.r_[q[0], 1.0]) < 1e-12
     np.testing.assert_array_equal(rays.points, pts)                  # the original unchanged
+
+
+@pytest.mark.parametrize('name, elevation', [('torus', 25.0), ('apple', 40.0)])
+def test_centre_depth_of_evaluation_objects_seen_by_the_virtual_camera(name, elevation):
+    """The single-view protocol's camera on the table scene: the centre plane's depth is the
+    object's (its bounding-box centre) within 3 mm. The apple from 40 deg was 16 mm too deep
+    with image-vertical slices; the ring lying flat was 16 mm too shallow until only the
+    slices' front envelope was fitted (the inside of its far wall, seen through the hole)."""
+    from dcgrasp_ros.core.evaluation import single_view as sv
+    cfg = sv.SingleViewConfig(objects=(name,))
+    scene = sv.make_scene(cfg, name)
+    view = next(v for v in cfg.conditions[0].views if v.elevation_deg == elevation)
+    vi = sv.view_input(cfg, scene, view)
+    rays = ViewRays(vi.points, vi.viewpoint, support_plane=vi.plane)
+    to_input = np.linalg.inv(vi.to_object)
+    centre = to_input[:3, :3] @ scene.cloud.mesh.bounds.mean(0) + to_input[:3, 3]
+    assert abs(rays.mirror_offset - centre @ rays.mirror_normal) < 0.003, (rays.mirror_offset,
+                                                                          centre @ rays.mirror_normal)

@@ -234,6 +234,22 @@ class ViewRays:
         return np.where(inside, np.clip(np.minimum(t, thick - t), 0.0, None), 0.0)
 
 
+FRONT_TOLERANCE_M = 0.005
+"""A slice point belongs to the front envelope when it lies at most this far behind the
+nearest point of its lateral bin (``centre_depth``)."""
+
+
+def _front_envelope(x: np.ndarray, y: np.ndarray, bin_m: float, tolerance_m: float) -> np.ndarray:
+    """(n,) bool: the points of a slice (lateral ``x``, depth ``y``) at most ``tolerance_m``
+    behind the nearest point of their lateral bin of width ``bin_m``."""
+    if x.size == 0:
+        return np.zeros(0, dtype=bool)
+    b = np.floor((x - x.min()) / bin_m).astype(np.int64)
+    nearest = np.full(int(b.max()) + 1, np.inf)
+    np.minimum.at(nearest, b, y)
+    return y <= nearest[b] + tolerance_m
+
+
 def centre_depth(rays: ViewRays, pts: np.ndarray, m: np.ndarray) -> float:
     """The depth along ``m (3,)`` of the object's centre, from the observed ``pts (P, 3)``: the
     cloud is cut into horizontal slices (3 angular spacings high, along the image's vertical
@@ -242,6 +258,9 @@ def centre_depth(rays: ViewRays, pts: np.ndarray, m: np.ndarray) -> float:
     across an edge gives arcs centred on its axis. A slice that is no arc (less deep than a
     fifth of its half width, or a fitted radius much larger than its half width: a flat face)
     gives its deepest point instead (a thin slab). The median over the slices, weighted by their points.
+    Only a slice's front envelope is fitted (per lateral bin the points within
+    ``FRONT_TOLERANCE_M`` of the nearest): a camera looking down sees, beyond the near wall,
+    the inside of the far wall of a cup or a ring, which is no part of the near arc.
     With a support plane (``m`` then horizontal) the slices are horizontal in the world, along
     the table normal: slices along the image's vertical of a camera looking down at the object
     are tilted, and a tilted slice of a round object is no circle in (lateral, depth) (an
@@ -253,11 +272,13 @@ def centre_depth(rays: ViewRays, pts: np.ndarray, m: np.ndarray) -> float:
             e2 = up
     e1 = _unit(np.cross(e2, m))
     x, y, h = pts @ e1, pts @ m, pts @ e2
-    row = np.floor(h / (3.0 * max(rays.spacing, 1e-6) * float(np.median(rays.depth)))).astype(np.int64)
+    step = max(rays.spacing, 1e-6) * float(np.median(rays.depth))      # metres between samples
+    row = np.floor(h / (3.0 * step)).astype(np.int64)
     centres, weights = [], []
     for r in np.unique(row):
-        sel = row == r
-        if int(sel.sum()) < 8:
+        sel = np.nonzero(row == r)[0]
+        sel = sel[_front_envelope(x[sel], y[sel], 4.0 * step, FRONT_TOLERANCE_M)]
+        if sel.size < 8:
             continue
         xs, ys = x[sel], y[sel]
         half = 0.5 * float(xs.max() - xs.min())
