@@ -309,7 +309,7 @@ def test_readme_and_model_card_numbers_are_generated(tmp_path):
 
 def test_the_benchmark_command_sets_pipeline_fields():
     """``dcgrasp benchmark --set FIELD=VALUE``: into the run's pipeline overrides (and so into
-    every pipeline's PipelineConfig); an unknown field or --single-view is refused."""
+    every pipeline's PipelineConfig), also with --single-view; an unknown field is refused."""
     import argparse
     from dcgrasp_ros.commands import benchmark as cmd
     from dcgrasp_ros.core.evaluation.pipelines import make_pipeline_config
@@ -323,4 +323,9 @@ def test_the_benchmark_command_sets_pipeline_fields():
     assert (pipe.candidate_pool_scope, pipe.candidate_pool_rank) == ('all', 'wrench')
     with pytest.raises(ValueError, match='--set'):
         cmd._config(parser.parse_args(['--quick', '--set', 'no_such_field=1']))
-    assert cmd.run(parser.parse_args(['--single-view', '--set', 'candidate_pool=3'])) == 2
+    sv = cmd._single_view_config(parser.parse_args(['--single-view', '--set', 'candidate_pool=3', '--set',
+                                                    'refinement.w_dir=0']))
+    pipe = make_pipeline_config(None, 'cpu', sv.bench_config())
+    assert (pipe.candidate_pool, pipe.refinement.w_dir) == (3, 0.0)
+    with pytest.raises(ValueError, match='--set'):
+        cmd._single_view_config(parser.parse_args(['--single-view', '--set', 'no_such_field=1']))

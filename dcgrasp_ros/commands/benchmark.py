@@ -66,15 +66,9 @@ def _run_single_view(args, md: Optional[Path]) -> int:
         result = json.loads(Path(args.report_only).read_text())
     else:
         from dcgrasp_ros.core.evaluation.benchmark import run_single_view
-        from dcgrasp_ros.core.evaluation.single_view import SingleViewConfig, quick_single_view_config
         try:
             device = _device(args.device)
-            cfg = quick_single_view_config(args.seed) if args.quick else SingleViewConfig(seed=int(args.seed))
-            if args.samples_per_request is not None:
-                cfg = replace(cfg, samples_per_request=int(args.samples_per_request))
-            if args.set:
-                from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
-                cfg = replace(cfg, pipeline_overrides=parse_pipeline_overrides(args.set))
+            cfg = _single_view_config(args)
             out = args.out if args.out != 'out/benchmark' else 'out/benchmark-single-view'
             result = run_single_view(cfg, checkpoint=args.checkpoint, device=device, out_dir=out,
                                      command_line='dcgrasp benchmark ' + ' '.join(
@@ -89,6 +83,19 @@ def _run_single_view(args, md: Optional[Path]) -> int:
     else:
         print(text)
     return 0
+
+
+def _single_view_config(args):
+    """The single-view protocol's configuration with the command line's changes (ValueError
+    names a bad option)."""
+    from dcgrasp_ros.core.evaluation.single_view import SingleViewConfig, quick_single_view_config
+    cfg = quick_single_view_config(args.seed) if args.quick else SingleViewConfig(seed=int(args.seed))
+    if args.samples_per_request is not None:
+        cfg = replace(cfg, samples_per_request=int(args.samples_per_request))
+    if args.set:
+        from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
+        cfg = replace(cfg, pipeline_overrides=parse_pipeline_overrides(args.set))
+    return cfg
 
 
 def _device(name: str) -> str:
