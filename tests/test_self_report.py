@@ -64,3 +64,18 @@ def test_selection_prefers_certain_grasps_with_observed_contacts():
     deep = quality(max_penetration_m=0.01)
     assert select_best([deep, uncertain], 0.002) == 1                 # penetration first
     assert select_best([quality(), quality(profile_error_m=0.0001)], 0.002) == 1
+
+
+def test_a_slightly_deeper_certain_grasp_beats_an_uncertain_one():
+    """Within UNCERTAIN_TOLERANCE_M (2 mm) of extra depth beyond tau_col, the grasp whose depth is
+    certain is published (an uncertain grasp's true depth may be much larger); beyond it, or
+    below the table, the penetration still decides."""
+    from dcgrasp_ros.core.pipeline.selection import UNCERTAIN_TOLERANCE_M
+    uncertain = quality(max_penetration_m=0.0, penetration_uncertain=True)
+    near = quality(max_penetration_m=0.002 + UNCERTAIN_TOLERANCE_M - 0.0005)
+    far = quality(max_penetration_m=0.002 + UNCERTAIN_TOLERANCE_M + 0.0005)
+    assert select_best([uncertain, near], 0.002) == 1
+    assert select_best([uncertain, far], 0.002) == 0
+    assert select_best([uncertain, far, near], 0.002) == 2
+    assert select_best([uncertain, near], 0.002, table_clearance=[0.01, -0.02]) == 0
+    assert select_best([uncertain, quality(penetration_uncertain=True, profile_error_m=0.0)], 0.002) == 1

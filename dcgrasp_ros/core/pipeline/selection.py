@@ -5,7 +5,11 @@ import math
 
 from dcgrasp_ros.core.metrics.quality import GraspQuality
 
-__all__ = ['select_best']
+__all__ = ['select_best', 'UNCERTAIN_TOLERANCE_M']
+
+UNCERTAIN_TOLERANCE_M = 0.002
+"""A grasp whose true depth is certain is preferred to a ``penetration_uncertain`` one that
+looks at most this much less deep in the cloud (see :func:`select_best`)."""
 
 
 def select_best(metrics: list[GraspQuality], tau_col: float, table_clearance=None,
@@ -16,21 +20,36 @@ def select_best(metrics: list[GraspQuality], tau_col: float, table_clearance=Non
     observed surface) ranks after the certain ones, then the grasp with the smaller share of
     contacts on unobserved surface (``unobserved_contact_share``, in steps of 0.1) first; a
     grasp without contact after those with contact; the rest by the lowest weighted profile
-    error. With a support plane
-    (``table_clearance (N,)`` metres, see :mod:`.scene`), grasps whose hand and forearm stay
-    at least ``min_clearance_m`` above it come first; when none does, the one that reaches
-    least far below it."""
+    error. When that grasp is uncertain, the best certain grasp is published instead if it is
+    at most ``UNCERTAIN_TOLERANCE_M`` deeper beyond ``tau_col`` (on the single-view protocol an
+    uncertain grasp that looked 1.4 mm deep was 5.4 mm deep, a certain one at 2.5 mm was 3.0
+    mm). With a support plane (``table_clearance (N,)`` metres, see :mod:`.scene`), grasps
+    whose hand and forearm stay at least ``min_clearance_m`` above it come first; when none
+    does, the one that reaches least far below it."""
+    def excess(i):
+        return max(float(metrics[i].max_penetration_m) - tau_col, 0.0)
+
+    def below(i):
+        if table_clearance is None:
+            return 0.0
+        c = float(table_clearance[i])
+        return 0.0 if c >= min_clearance_m else (min_clearance_m - c if math.isfinite(c) else math.inf)
+
     def key(i):
         m = metrics[i]
-        excess = max(float(m.max_penetration_m) - tau_col, 0.0)
         err = float(m.profile_error_m)
         hidden = float(getattr(m, 'unobserved_contact_share', 0.0))
-        rank = (round(excess, 6), 1 if getattr(m, 'penetration_uncertain', False) else 0,
+        return (round(below(i), 6), round(excess(i), 6), 1 if uncertain(i) else 0,
                 round(hidden, 1) if math.isfinite(hidden) else 1.0, 0 if m.in_contact else 1,
                 err if math.isfinite(err) else math.inf, i)
-        if table_clearance is None:
-            return rank
-        c = float(table_clearance[i])
-        below = 0.0 if c >= min_clearance_m else (min_clearance_m - c if math.isfinite(c) else math.inf)
-        return (round(below, 6),) + rank
-    return min(range(len(metrics)), key=key)
+
+    def uncertain(i):
+        return bool(getattr(metrics[i], 'penetration_uncertain', False))
+
+    best = min(range(len(metrics)), key=key)
+    if not uncertain(best):
+        return best
+    certain = [i for i in range(len(metrics))
+               if not uncertain(i) and round(below(i), 6) == round(below(best), 6)
+               and excess(i) <= excess(best) + UNCERTAIN_TOLERANCE_M]
+    return min(certain, key=key) if certain else best
