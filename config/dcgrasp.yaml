@@ -111,6 +111,13 @@ dcgrasp:
     # the object (candidate_pool_rank) (1: off; sampling time grows with it). Accepted:
     # integer in [1, 8].
     candidate_pool: 2
+    # The candidate pool of requests with a support plane (replaces candidate_pool there): the
+    # model knows nothing of the table, so more of its candidates put fingers through it, and
+    # the refinement then lifts the whole hand away from the requested root distance (issue 13
+    # single-view protocol, pool 2 -> 4: r-Dist 16.8 -> 15.3 mm, Pen 5 mm 12.9 -> 12.0 %,
+    # deepest published grasp 8.8 -> 5.3 mm; BENCHMARKS.md, "Candidate pool with a table").
+    # Sampling time grows with it. Accepted: integer in [1, 8].
+    candidate_pool_table: 4
     # Which requests draw the candidate pool: 'all' (default; complete clouds too, issue 14:
     # the refined grasps held better and penetrated less) or 'support_plane' (only requests
     # with a table). Accepted: one of 'support_plane', 'all'.

@@ -179,3 +179,29 @@ def test_the_pool_of_complete_clouds_and_the_wrench_ranking(pipe):
                                                      deep_first.translation.numpy()}
     with pytest.raises(ValueError, match='scope'):
         pooled_candidates(*args, scope='everything')
+
+
+def test_requests_with_a_table_draw_the_table_pool():
+    """A request with a support plane draws candidate_pool_table x N candidates, one without
+    candidate_pool x N (the pipeline's own source, counted)."""
+    cfg = PipelineConfig(checkpoint='none', refinement=RefinementConfig(iterations=2),
+                         max_points=512, candidate_pool=2, candidate_pool_table=3)
+    pipe = GraspPipeline(cfg)
+    pts, nrm, req, _, _ = _inputs(pipe, n=2)
+    asked = []
+    inner = pipe.source
+
+    class Counting:
+        name, config = 'counting', inner.config
+
+        def candidates(self, cloud, controls, generator, progress=None):
+            asked.append(controls.direction.shape[0])
+            return inner.candidates(cloud, controls, generator, progress)
+    pipe.source = Counting()
+    pipe.generate(pts, nrm, req)
+    below = float(pts[:, 2].min()) - 0.001                                   # a table under it
+    pipe.generate(pts, nrm, GraspRequest(direction=(0.0, 0.0, -1.0), root_distance=0.08,
+                                         num_samples=2, seed=4, support_plane=[0, 0, 1, -below]))
+    assert asked == [4, 6]
+    with pytest.raises(ValueError, match='candidate_pool_table'):
+        PipelineConfig(candidate_pool_table=0)

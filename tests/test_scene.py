@@ -122,7 +122,7 @@ def test_completion_keeps_the_root_distance_of_a_camera_side_grasp():
     obs, _ = front_of_a_can(np.random.default_rng(0), camera=camera)
     error = {}
     for mode in ('none', 'mirror'):
-        pipe = GraspPipeline(PipelineConfig(view_completion=mode, candidate_pool=1))
+        pipe = GraspPipeline(PipelineConfig(view_completion=mode, candidate_pool=1, candidate_pool_table=1))
         errs = []
         for seed in (1, 2, 3):
             req = GraspRequest(direction=(1.0, 0.0, -0.3), root_distance=0.05, num_samples=4,

@@ -9,8 +9,9 @@ Distance Profiles, in the object-centric frame.
 
 Both follow :class:`CandidateSource`; the pipeline refines whatever a source gives.
 
-:func:`pooled_candidates` (``PipelineConfig.candidate_pool``; every request with the default
-``candidate_pool_scope = 'all'``, only those with a support plane with ``'support_plane'``):
+:func:`pooled_candidates` (``PipelineConfig.candidate_pool``, ``candidate_pool_table`` for
+requests with a support plane; every request with the default ``candidate_pool_scope =
+'all'``, only those with a support plane with ``'support_plane'``):
 the source draws ``pool x N`` candidates and the N whose hand and forearm reach least below the
 plane (when there is one), then least deep into the object, are refined. The model knows
 nothing of the table, so many of its candidates put fingers through it, and the refinement

@@ -174,6 +174,13 @@ class PipelineConfig:
         Draw this many times num_samples candidates and refine the num_samples whose hand and
         forearm reach least below the support plane (when one is given), then least deep into
         the object (candidate_pool_rank) (1: off; sampling time grows with it).""")
+    candidate_pool_table: int = setting(4, low=1, high=8, description="""
+        The candidate pool of requests with a support plane (replaces candidate_pool there):
+        the model knows nothing of the table, so more of its candidates put fingers through
+        it, and the refinement then lifts the whole hand away from the requested root
+        distance (issue 13 single-view protocol, pool 2 -> 4: r-Dist 16.8 -> 15.3 mm, Pen 5 mm
+        12.9 -> 12.0 %, deepest published grasp 8.8 -> 5.3 mm; BENCHMARKS.md, "Candidate pool
+        with a table"). Sampling time grows with it.""")
     candidate_pool_scope: str = setting('all', choices=POOL_SCOPES, description="""
         Which requests draw the candidate pool: 'all' (default; complete clouds too, issue 14:
         the refined grasps held better and penetrated less) or 'support_plane' (only requests

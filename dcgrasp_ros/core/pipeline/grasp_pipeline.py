@@ -340,7 +340,9 @@ class GraspPipeline:
         notify(progress, 'sampling', 0.0)
         rcfg = self._refinement_config(refine_iterations)
         cand = pooled_candidates(self.source, self.hand, cloud, controls, gen, plane,
-                                 self.config.candidate_pool, self.config.min_table_clearance_m,
+                                 self.config.candidate_pool if plane is None
+                                 else self.config.candidate_pool_table,
+                                 self.config.min_table_clearance_m,
                                  rcfg.forearm_length_m, rcfg.forearm_radius_m, rcfg.tau_col,
                                  progress, scope=self.config.candidate_pool_scope,
                                  rank=self.config.candidate_pool_rank,
