@@ -14,8 +14,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from dcgrasp_ros.core.evaluation import single_view as sv
 from dcgrasp_ros.core.evaluation.benchmark import run_single_view
 from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
@@ -23,16 +21,18 @@ from dcgrasp_ros.core.evaluation.pipelines import parse_pipeline_overrides
 ELEVATIONS = (25.0, 40.0, 55.0, 0.0)
 
 
-def summary(records, condition):
-    rs = [r for r in records if r['condition'] == condition and r['row'] == 'GE-opt']
-    best = np.array([r['max_pen_mm'] for r in rs if r['best']])
-    mean = lambda k, sub=rs: float(np.mean([r[k] for r in sub]))  # noqa: E731
-    return {'pen_1cm_pct': mean('pen_pct'), 'pen_5mm_pct': mean('pen_5mm_pct'), 'fcon_pct': mean('fcon_pct'),
-            'r_dist_mm': mean('r_dist_mm'), 'angle_deg': mean('angle_deg'),
-            'r_dist_mm_by_side': {s: mean('r_dist_mm', [r for r in rs if r['side'] == s])
-                                  for s in ('camera', 'hidden', 'top')},
-            'best_deeper_than_5mm': f'{int((best > 5).sum())} / {best.size}', 'deepest_best_mm': float(best.max()),
-            'samples_below_table_pct': mean('below_table_pct')}
+def summary(result, condition):
+    """The figures of one condition from the protocol's own summary (``summarize_single_view``)."""
+    s = result['summary']
+    group = s['conditions'][condition]
+    mean = lambda g, k: g['GE-opt'][k]['mean']  # noqa: E731
+    best = group['best_max_pen_mm']
+    return {'pen_1cm_pct': mean(group, 'pen_pct'), 'pen_5mm_pct': mean(group, 'pen_5mm_pct'),
+            'fcon_pct': mean(group, 'fcon_pct'), 'r_dist_mm': mean(group, 'r_dist_mm'),
+            'angle_deg': mean(group, 'angle_deg'),
+            'r_dist_mm_by_side': {side: mean(g, 'r_dist_mm') for side, g in s['sides'][condition].items()},
+            'best_deeper_than_5mm': f"{round(best['deeper_than_5mm_pct'] * group['requests'] / 100)} / {group['requests']}",
+            'deepest_best_mm': best['max'], 'samples_below_table_pct': group['samples_below_table_pct']}
 
 
 def main(argv=None) -> int:
@@ -41,14 +41,13 @@ def main(argv=None) -> int:
         print(__doc__)
         return 2
     label, sets = argv[0], argv[1:]
-    cfg = sv.SingleViewConfig(conditions=(sv.Condition('single view', sv._views(ELEVATIONS, 0.0015, 0.0)),),
+    cfg = sv.SingleViewConfig(conditions=sv.default_conditions(ELEVATIONS)[:1],   # 'single view' only
                               pipeline_overrides=parse_pipeline_overrides(sets) if sets else ())
     out = Path('out/sweep') / label
     t0 = time.time()
-    run_single_view(cfg, out_dir=out, log=lambda s: None)
-    records = [json.loads(line) for line in open(out / 'records.jsonl')]
+    run = run_single_view(cfg, out_dir=out, log=lambda s: None)
     result = {'label': label, 'set': sets, 'minutes': (time.time() - t0) / 60,
-              'single view': summary(records, 'single view'), 'full surface': summary(records, sv.FULL_SURFACE)}
+              'single view': summary(run, 'single view'), 'full surface': summary(run, sv.FULL_SURFACE)}
     (out / 'sweep.json').write_text(json.dumps(result, indent=1))
     print(json.dumps(result, indent=1))
     return 0

@@ -83,7 +83,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dcgrasp_ros.core.common.constants import NUM_BETAS, NUM_JOINTS
+from dcgrasp_ros.core.common.constants import NUM_BETAS
 from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix
 from dcgrasp_ros.core.geometry import farthest_point_indices, neighbour_plane_distance, plane_distance
 from dcgrasp_ros.core.hand.model import hand_direction
@@ -206,11 +206,8 @@ def rest_direction(hand, shape: Tensor) -> Tensor:
     """(B, 3) unit hand direction (``hand.model.hand_direction``) of the hands ``shape
     (B, 10)`` with zero pose: rotated by the global orientation, the direction of a posed hand
     up to the small finger-joint effect on its two palm vertices."""
-    b = shape.shape[0]
     with torch.no_grad():
-        zero = torch.zeros(b, NUM_JOINTS, 3, dtype=shape.dtype, device=shape.device)
-        verts = hand(torch.zeros(b, 3, dtype=shape.dtype, device=shape.device), zero, shape).vertices
-    return hand_direction(verts, hand)
+        return hand_direction(hand.rest_vertices(shape), hand)
 
 
 class GraspEnergy:
