@@ -21,6 +21,8 @@ Every shard holds per-object arrays (``object_*``, O rows) and per-sample arrays
   ``grasp_type (N,)`` int8 into ``synthesis.GRASP_TYPES``, ``target_direction (N, 3)``,
   ``target_root_distance (N,)`` (the sampled controls) and ``quality_<name> (N,)``
   (``synthesis.QUALITY_KEYS``: ``max_penetration_m``, ``contact_dist_m``, ...);
+* v3: ``object_plane (O, 4)`` float32, the support plane ``[n, d]`` each object stands on
+  (object frame, ``n`` up; NaN rows for objects without one) and ``quality_table_clearance_m``;
 * ``format_version ()`` and ``signature ()`` (preset, seed, hand id, settings): a shard is
   reused on resume only when both match.
 
@@ -72,10 +74,15 @@ class CorpusPreset:
     sim_per_object: int = 0            # accepted grasps simulated per object (manifest)
     views_per_object: int = 0          # single-view BPS codes per object (data.views)
     sim_every: int = 1                 # only every sim_every-th object is simulated
+    table_share: float = 0.0           # objects standing on a support plane (v3, issue 13)
 
 
-PRESET_V2_FIELDS = {'synthesis': (), 'sim_per_object': 0, 'views_per_object': 0, 'sim_every': 1}
-"""CorpusPreset fields added for v2, with the defaults left out of v1 signatures."""
+PRESET_V2_FIELDS = {'synthesis': (), 'sim_per_object': 0, 'views_per_object': 0, 'sim_every': 1,
+                    'table_share': 0.0}
+"""CorpusPreset fields added for v2 and v3, with the defaults left out of older signatures."""
+FLAT_SHARE = 0.5
+"""Of the objects on a table, the share lying on their largest face (the smallest extent up,
+as a phone or a plate lies); the others stand on a random face of their bounding box."""
 
 V2_SYNTHESIS = (
     # no poke / touch (they do not hold); lateral and pinch sampled more often
@@ -86,6 +93,14 @@ V2_SYNTHESIS = (
     ('w_root', 3000.0),                # the sampled r is reached better (v1: 17 mm median error)
     ('root_weight_power_wrap', 1.0),
     ('min_wrench_quality', 0.0),       # force closure (epsilon > 0) for every kept grasp
+)
+
+V3_SYNTHESIS = tuple((k, v) for k, v in V2_SYNTHESIS if k not in ('type_probs', 'w_close')) + (
+    # issue 14, V-Con: more power wraps (22 % V-Con in a 6-object pilot against 8 % for pinches),
+    # few lateral candidates (1-2 % accepted), and the closing pull on whole fingers
+    ('type_probs', (0.45, 0.22, 0.18, 0.15, 0.0, 0.0)),
+    ('close_whole_fingers', True),
+    ('w_close', 120.0),
 )
 
 
@@ -110,6 +125,12 @@ PRESETS = {
     'v2': CorpusPreset('v2', num_objects=540, candidates_per_object=128, objects_per_shard=6,
                        iterations=100, batch_size=128, synthesis=V2_SYNTHESIS, sim_per_object=3,
                        sim_every=3, views_per_object=6),
+    # corpus v3 (issues 13/14): v2 plus half of the objects standing on a table (E_table, the
+    # below-table filter, no directions from under it; the plane stored per object) and the
+    # contact-richer settings of V3_SYNTHESIS
+    'v3': CorpusPreset('v3', num_objects=540, candidates_per_object=128, objects_per_shard=6,
+                       iterations=100, batch_size=128, synthesis=V3_SYNTHESIS, sim_per_object=3,
+                       sim_every=3, views_per_object=6, table_share=0.5),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),
@@ -174,8 +195,10 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
         rng = np.random.default_rng(object_seed(seed, index))
         obj = sample_training_object(rng, family)
         gen = torch.Generator().manual_seed(object_seed(seed, index) % (2 ** 62))
+        plane = support_plane(obj.points, obj.extent, preset.table_share,
+                              np.random.default_rng([object_seed(seed, index), 17]))
         res = synth.synthesize(obj.points, obj.normals, obj.sdf,
-                               preset.candidates_per_object, gen)
+                               preset.candidates_per_object, gen, plane=plane)
         sim = _simulate_some(synth.hand, obj, res,
                              preset.sim_per_object if index % preset.sim_every == 0 else 0,
                              np.random.default_rng([object_seed(seed, index), 11]))
@@ -184,7 +207,8 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
                             family=FAMILIES.index(family), extent=obj.extent,
                             points=obj.points, normals=obj.normals, bps=code,
                             attempts=res.attempts, accepted=res.accepted,
-                            rejections=res.rejections))
+                            rejections=res.rejections,
+                            plane=np.full(4, np.nan) if plane is None else plane))
         if preset.views_per_object:
             vc = ViewConfig(num_views=preset.views_per_object)
             per_obj[-1]['views'] = object_view_codes(
@@ -202,6 +226,8 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
         'object_attempts': np.stack([o['attempts'] for o in per_obj]).astype(np.int32),
         'object_accepted': np.stack([o['accepted'] for o in per_obj]).astype(np.int32),
     }
+    if preset.table_share > 0:
+        out['object_plane'] = np.stack([o['plane'] for o in per_obj]).astype(np.float32)
     if preset.views_per_object:
         for i, key in enumerate(VIEW_KEYS):
             out[key] = np.stack([o['views'][i] for o in per_obj])
@@ -223,6 +249,24 @@ def build_shard(shard: int, preset: CorpusPreset, seed: int,
     if preset.sim_per_object:
         out['quality_sim_displacement_cm'] = np.concatenate([m for *_, m in samples])
     return out
+
+
+def support_plane(points: np.ndarray, extent: np.ndarray, share: float,
+                  rng: np.random.Generator) -> np.ndarray | None:
+    """The table an object stands on (corpus v3), ``[n, d]`` (4,) in the object frame with
+    ``n`` up and the object's lowest point on it, or None: with probability ``share`` a table,
+    and then with :data:`FLAT_SHARE` the object lies on its largest face (smallest extent up),
+    else on a random face of its bounding box (either sign of a random axis). Draws three
+    numbers from ``rng`` whatever the outcome."""
+    u = rng.random(3)
+    if u[0] >= share:
+        return None
+    axis = int(np.argmin(extent)) if u[1] < FLAT_SHARE else int(u[2] * 3) % 3
+    sign = 1.0 if (u[2] * 6) % 2 < 1 else -1.0
+    n = np.zeros(3)
+    n[axis] = sign
+    d = -float((np.asarray(points, np.float64) @ n).min())
+    return np.r_[n, d]
 
 
 def _simulate_some(hand, obj, res, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -516,6 +560,7 @@ class CorpusArrays:
     object_view_bps: np.ndarray | None = None     # (O, V, 4096) float32 single-view codes (v2)
     object_view_centre: np.ndarray | None = None  # (O, V, 3) float32 their bbox centres, object frame
     object_view_valid: np.ndarray | None = None   # (O, V) bool
+    object_plane: np.ndarray | None = None        # (O, 4) float32 support plane [n, d] (v3; NaN: none)
     GRASP_TYPES: tuple = GRASP_TYPES
     FAMILIES: tuple = FAMILIES
 
@@ -558,6 +603,7 @@ def load_corpus(directory) -> CorpusArrays:
     smps = {k: [] for k in smp_keys}
     qual = {k: [] for k in QUALITY_KEYS + OPTIONAL_QUALITY}
     views = {k: [] for k in VIEW_KEYS}
+    planes = []
     obj_index = []
     offset = 0
     for s in range(int(man['num_shards'])):
@@ -577,6 +623,8 @@ def load_corpus(directory) -> CorpusArrays:
                     views[k].append(z[k])
             for k in smp_keys:
                 smps[k].append(z[k])
+            planes.append(z['object_plane'] if 'object_plane' in z.files
+                          else np.full((int(z['object_family'].shape[0]), 4), np.nan, np.float32))
             n = int(z['grasp_type'].shape[0])
             for k in qual:                              # NaN where an older shard lacks one
                 qual[k].append(z[f'quality_{k}'] if f'quality_{k}' in z.files
@@ -599,7 +647,7 @@ def load_corpus(directory) -> CorpusArrays:
         target_direction=cat['target_direction'],
         target_root_distance=cat['target_root_distance'],
         quality={k: np.concatenate(v) for k, v in qual.items()}, manifest=man,
-        **{k: cat.get(k) for k in VIEW_KEYS})
+        object_plane=np.concatenate(planes), **{k: cat.get(k) for k in VIEW_KEYS})
 
 
 def corpus_object_mesh(corpus: CorpusArrays, row: int):

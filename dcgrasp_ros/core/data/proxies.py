@@ -117,8 +117,9 @@ class HandProxies:
     """Per-hand tables of the synthesiser (see the module docstring); rows of the optimisation
     subset ``ids`` are called local."""
 
-    def __init__(self, hand, num_collision_vertices: int):
+    def __init__(self, hand, num_collision_vertices: int, close_whole_fingers: bool = False):
         dt = hand.dtype
+        self.close_whole_fingers = bool(close_whole_fingers)
         with torch.no_grad():
             rest = hand(torch.zeros(1, 3, dtype=dt), torch.zeros(1, NUM_JOINTS, 3, dtype=dt),
                         torch.zeros(1, NUM_BETAS, dtype=dt))
@@ -126,6 +127,7 @@ class HandProxies:
         dom = hand.weights.argmax(1).numpy()                             # (S,) joint
         tips = hand.fingertip_vertex_ids.numpy()
         self.groups_full = contact_groups(hand, v, n, dom)
+        self.dominant_joint = dom
         self._subset(hand, num_collision_vertices, tips)
         segs, fingers_of, nf = _segments(tips)
         self.segments, self.num_finger_segments = segs, nf
@@ -175,12 +177,23 @@ class HandProxies:
         for ti, t in enumerate(GRASP_TYPES):
             for g in TYPE_SPECS[t]['groups']:
                 tmask[ti, self.group_names.index(g)] = 1.0
-            members = np.concatenate([self.groups_full[g] for g in TYPE_SPECS[t]['closing']])
+            members = np.concatenate([self._closing_members(g) for g in TYPE_SPECS[t]['closing']])
             cmask[ti] = torch.as_tensor(np.isin(prof_ids, members), dtype=dt)
         self.type_group_mask, self.type_close_mask = tmask, cmask        # (T, G), (T, k)
         self.type_min_contacts = torch.tensor([TYPE_SPECS[t]['min_contacts'] for t in GRASP_TYPES])
         self.type_stable = torch.tensor([t in STABLE_TYPES for t in GRASP_TYPES], dtype=dt)
         self.type_root_w = torch.tensor([0.2 if t == 'power_wrap' else 1.0 for t in GRASP_TYPES], dtype=dt)
+
+    def _closing_members(self, group: str) -> np.ndarray:
+        """Hand vertex ids a closing group pulls towards the surface: the group's own vertices
+        (finger pads, palm) or, with ``close_whole_fingers`` (corpus v3), every vertex skinned
+        to one of the finger's three joints, so that the proximal and middle phalanges close
+        on the object too, not only the pads (the closing pull acts on the profile vertices
+        among them)."""
+        if self.close_whole_fingers and group in FINGER_CHAINS:
+            whole = np.nonzero(np.isin(self.dominant_joint, FINGER_CHAINS[group]))[0]
+            return np.unique(np.r_[self.groups_full[group], whole])
+        return self.groups_full[group]
 
     def type_masks(self, grasp_type: Tensor) -> dict:
         """Per-candidate rows of the type tables for ``grasp_type (B,)``."""

@@ -23,6 +23,12 @@ onto the joint limits after every step) to minimise
 * ``E_prior``: distance of the anatomical angles from the type's mean pose (weaker for the
   contact fingers), coupled distal/middle flexion, abduction and twist kept small.
 * ``E_direction = 1 - <d_hand, d>``, ``E_root = (r_wrist - r)^2``.
+* ``E_table`` (only for an object standing on a support plane, corpus v3, issue 13): how far
+  the hand vertices reach below the plane, plus how far the forearm capsule's axis ends (the
+  wrist and ``forearm_length_m`` behind it, the refinement's forearm) come closer to it than
+  ``forearm_radius_m``, ``sum max(-h, 0) + sum max(R - h_end, 0)`` (metres, like ``E_pen``).
+  Directions pointing up out of the plane more than ``max_up_direction`` are mirrored down
+  about it (a hand cannot come from under the table).
 
 The stored conditions are the achieved ones (``hand_direction`` and ``root_distance`` of the
 final pose). A grasp is kept only when it passes :class:`FilterThresholds`, measured on the
@@ -46,6 +52,7 @@ from dcgrasp_ros.core.data.grasp_types import GRASP_TYPES, STABLE_TYPES
 from dcgrasp_ros.core.data.proxies import HandProxies, capsule_distance
 from dcgrasp_ros.core.metrics.wrench import wrench_quality, wrench_residual
 from dcgrasp_ros.core.geometry import ObjectSDF
+from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance
 from dcgrasp_ros.core.hand.model import hand_direction
 from dcgrasp_ros.core.hand.placement import place_hand
 from dcgrasp_ros.core.hand.skin import SubsetSkin
@@ -99,6 +106,13 @@ class SynthesisConfig:
     wrench_mu: float = 1.0                   # friction of the epsilon quality (filter)
     wrench_contact_m: float = 0.004          # hand vertices this close are contacts (filter)
     min_wrench_quality: float | None = None  # stable types need epsilon >= this (None: off)
+    # corpus v3 (issues 13/14); the defaults keep the v1/v2 grasps and signatures
+    close_whole_fingers: bool = False        # the closing pull acts on whole fingers, not pads
+    w_table: float = 600.0                   # E_table, only for objects on a support plane
+    forearm_length_m: float = 0.25           # the refinement's forearm capsule
+    forearm_radius_m: float = 0.035
+    max_up_direction: float = 0.17           # sin 10 deg: steeper upward directions mirrored
+    max_below_table_m: float = 0.005         # filter: hand or forearm deeper below the plane
 
     def __post_init__(self):
         if not 1 <= int(self.batch_size) <= 4096:
@@ -128,8 +142,10 @@ class SynthesisConfig:
 
 
 V2_FIELDS = ('w_torque', 'root_weight_power_wrap', 'wrench_mu', 'wrench_contact_m',
-             'min_wrench_quality')
-"""SynthesisConfig fields added for corpus v2 (left out of v1 signatures at their defaults)."""
+             'min_wrench_quality', 'close_whole_fingers', 'w_table', 'forearm_length_m',
+             'forearm_radius_m', 'max_up_direction', 'max_below_table_m')
+"""SynthesisConfig fields added for corpora v2 and v3 (left out of older signatures at their
+defaults; the support plane's only act on objects that stand on one)."""
 
 
 @dataclass
@@ -158,8 +174,10 @@ class SynthesisResult:
 QUALITY_KEYS = ('max_penetration_m', 'grid_penetration_m', 'contact_dist_m',
                 'min_distance_m', 'stability', 'num_contacts', 'joint_violation',
                 'vcon_pct', 'angle_error_deg', 'root_error_m', 'wrench_quality', 'torque',
-                'num_contact_vertices')
-"""Per-grasp quality values; the last three came with v2 (NaN when a v1 shard lacks them)."""
+                'num_contact_vertices', 'table_clearance_m')
+"""Per-grasp quality values; wrench_quality, torque and num_contact_vertices came with v2,
+table_clearance_m (lowest height of hand and forearm above the support plane; NaN without one)
+with v3 (NaN when an older shard lacks them)."""
 
 
 
@@ -171,11 +189,15 @@ class GraspSynthesizer:
     def __init__(self, hand, config: SynthesisConfig = SynthesisConfig()):
         self.hand = hand
         self.config = config
-        self.proxies = HandProxies(hand, config.num_collision_vertices)
+        self.proxies = HandProxies(hand, config.num_collision_vertices,
+                                   close_whole_fingers=config.close_whole_fingers)
 
     # -----------------------------------------------------------------------------------
-    def sample_controls(self, count: int, generator: torch.Generator) -> dict:
-        """Grasp type, direction, root distance and shape for ``count`` candidates."""
+    def sample_controls(self, count: int, generator: torch.Generator,
+                        plane: Tensor | None = None) -> dict:
+        """Grasp type, direction, root distance and shape for ``count`` candidates; with a
+        support ``plane`` (4,), directions pointing up out of it more than
+        ``max_up_direction`` are mirrored about it (the same random draws either way)."""
         cfg = self.config
         dt = self.hand.dtype
         probs = torch.tensor(cfg.type_probs, dtype=torch.float64)
@@ -183,6 +205,10 @@ class GraspSynthesizer:
                                   generator=generator)                   # (N,)
         d = torch.randn(count, 3, generator=generator, dtype=torch.float64)
         d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        if plane is not None:
+            n = plane[:3].to(torch.float64)
+            up = d @ n                                                   # (N,)
+            d = torch.where((up > cfg.max_up_direction)[:, None], d - 2.0 * up[:, None] * n, d)
         u = torch.rand(count, generator=generator, dtype=torch.float64)
         lo = torch.tensor([cfg.root_distance_range_m[t][0] for t in GRASP_TYPES],
                           dtype=torch.float64)[gtype]
@@ -199,8 +225,11 @@ class GraspSynthesizer:
 
     # -----------------------------------------------------------------------------------
     def synthesize(self, points: np.ndarray, normals: np.ndarray, sdf_grid,
-                   num_candidates: int, generator: torch.Generator) -> SynthesisResult:
+                   num_candidates: int, generator: torch.Generator,
+                   plane: np.ndarray | None = None) -> SynthesisResult:
         """Optimise ``num_candidates`` sampled controls on one object; keep the good ones.
+        ``plane`` (4,) ``[n, d]``: the object stands on the support plane ``n . x + d = 0``
+        (unit ``n`` away from it): ``E_table`` and the below-table filter apply.
 
         ``points``/``normals`` ``(P, 3)``: the object cloud (object frame, metres);
         ``sdf_grid``: an object with ``values (nx, ny, nz)``, ``origin (3,)``, ``spacing``
@@ -217,6 +246,11 @@ class GraspSynthesizer:
         nrm = torch.as_tensor(np.asarray(normals), dtype=self.hand.dtype)
         ctx = metrics.ObjectContext(np.asarray(points, np.float64),
                                     np.asarray(normals, np.float64))
+        if plane is not None:
+            plane = torch.as_tensor(np.asarray(plane, np.float64), dtype=self.hand.dtype)
+            if plane.shape != (4,) or not torch.isfinite(plane).all() \
+                    or abs(float(plane[:3].norm()) - 1.0) > 1e-4:
+                raise ValueError('plane: expected 4 finite numbers [n, d] with a unit normal n')
         parts = []
         T = len(GRASP_TYPES)
         attempts, accepted = np.zeros(T, np.int64), np.zeros(T, np.int64)
@@ -225,7 +259,7 @@ class GraspSynthesizer:
         while remaining > 0:
             B = min(self.config.batch_size, remaining)
             remaining -= B
-            res = self._run_batch(sdf, pts, nrm, ctx, B, generator)
+            res = self._run_batch(sdf, pts, nrm, ctx, B, generator, plane)
             attempts += np.bincount(res['all_types'], minlength=T)
             accepted += np.bincount(res['grasp_type'], minlength=T)
             for k, v in res['rejections'].items():
@@ -251,9 +285,10 @@ class GraspSynthesizer:
         jitter = torch.randn(B, 15, 3, generator=generator, dtype=self.hand.dtype) * 0.05
         return t0, R0, torch.maximum(torch.minimum(anat + jitter, p.lim_hi), p.lim_lo)
 
-    def _run_batch(self, sdf, pts, nrm, ctx, B, generator) -> dict:
+    def _run_batch(self, sdf, pts, nrm, ctx, B, generator, plane=None) -> dict:
         cfg, p = self.config, self.proxies
-        ctrl = self.sample_controls(B, generator)
+        ctrl = self.sample_controls(B, generator, plane)
+        ctrl['plane'] = plane
         masks = p.type_masks(ctrl['grasp_type'])
         masks['root_w'] = torch.where(ctrl['grasp_type'] == 0, cfg.root_weight_power_wrap,
                                       1.0).to(self.hand.dtype)
@@ -325,14 +360,28 @@ class GraspSynthesizer:
         e['direction'] = 1.0 - (d_hand * ctrl['direction']).sum(-1)
         r_now = sdf(joints[:, 0])                                        # (B,) m
         e['root'] = (r_now - ctrl['root_distance']) ** 2 * masks['root_w']
+        e['table'] = self._table(verts, joints, ctrl['plane'])
         ramp = 0.3 + 0.7 * phase                                         # penetration ramps up
         total = (cfg.w_contact * e['contact'] + cfg.w_close * e['close']
                  + cfg.w_pen * ramp * e['pen'] + cfg.w_obj_in_hand * ramp * e['obj_in_hand']
                  + cfg.w_finger * e['finger'] + cfg.w_stability * e['stability']
                  + cfg.w_torque * e['torque']
                  + cfg.w_prior * e['prior'] + cfg.w_direction * e['direction']
-                 + cfg.w_root * e['root'])
+                 + cfg.w_root * e['root'] + cfg.w_table * ramp * e['table'])
         return total, e
+
+    def _table(self, verts: Tensor, joints: Tensor, plane: Tensor | None) -> Tensor:
+        """E_table (B,) metres: hand vertices below ``plane`` and the forearm capsule's axis
+        ends closer to it than its radius (zero without a plane)."""
+        if plane is None:
+            return verts.new_zeros(verts.shape[0])
+        cfg = self.config
+        n, d = plane[:3], plane[3]
+        hand = (-(verts @ n + d)).clamp_min(0.0).sum(1)
+        root = joints[:, 0]
+        ends = torch.stack([root, root - cfg.forearm_length_m * forearm_axis(joints)], 1)
+        arm = (cfg.forearm_radius_m - (ends @ n + d)).clamp_min(0.0).sum(1)
+        return hand + arm
 
     def _contact_terms(self, sd: Tensor, masks: dict):
         """E_contact (soft-min distance of each required group) and the closing pull; also the
@@ -390,7 +439,7 @@ class GraspSynthesizer:
         beta = ctrl['beta'].to(torch.float32).to(hand.dtype)
         out = hand(t, pose, beta)
         verts = out.vertices                                             # (B, S, 3)
-        q, reasons = self._grid_checks(sdf, verts, out.joints[:, 0], pts, pose, ctrl, masks, e)
+        q, reasons = self._grid_checks(sdf, verts, out.joints, pts, pose, ctrl, masks, e)
         ok = torch.ones(t.shape[0], dtype=torch.bool)
         for v in reasons.values():
             ok &= ~v
@@ -416,11 +465,11 @@ class GraspSynthesizer:
             'rejections': {k: int(v.sum()) for k, v in reasons.items()},
         }
 
-    def _grid_checks(self, sdf, verts, root, pts, pose, ctrl, masks, e) -> tuple[dict, dict]:
+    def _grid_checks(self, sdf, verts, joints, pts, pose, ctrl, masks, e) -> tuple[dict, dict]:
         """Grid-SDF penetration, contact groups, joint limits, stability and the achieved root
         distance: the quality values (B,) and the rejection masks (B,) bool."""
         th, hand, p = self.config.thresholds, self.hand, self.proxies
-        B = verts.shape[0]
+        B, root = verts.shape[0], joints[:, 0]
         sd = sdf(verts)                                                  # (B, S)
         grid_pen = (-sd).clamp_min(0.0).amax(1)
         gd = torch.stack([sd[:, torch.as_tensor(p.groups_full[g])].abs().amin(1)
@@ -435,6 +484,12 @@ class GraspSynthesizer:
         d_ach = hand_direction(verts, hand)
         stab = e['stability']
         eps, n_cv = self._wrench_check(sdf, verts, ctrl)
+        if ctrl['plane'] is None:
+            clearance = torch.full((B,), float('nan'), dtype=hand.dtype)
+        else:
+            clearance = hand_forearm_clearance(
+                verts, root, forearm_axis(joints), ctrl['plane'],
+                self.config.forearm_length_m, self.config.forearm_radius_m)
         reasons = {
             'grid_penetration': grid_pen > th.max_grid_penetration_m,
             'no_contact': n_contact < need,
@@ -442,6 +497,8 @@ class GraspSynthesizer:
             'unstable': (masks['stable'] > 0) & (stab > th.max_stability),
             'root_distance': (r_ach < th.root_distance_range_m[0]) | (r_ach > th.root_distance_range_m[1]),
         }
+        if ctrl['plane'] is not None:
+            reasons['below_table'] = clearance < -self.config.max_below_table_m
         if self.config.min_wrench_quality is not None:
             reasons['weak_wrench'] = (masks['stable'] > 0) & (eps < self.config.min_wrench_quality)
         ang = torch.rad2deg(torch.acos((d_ach * ctrl['direction']).sum(-1).clamp(-1, 1)))
@@ -449,7 +506,7 @@ class GraspSynthesizer:
              'num_contacts': n_contact.to(hand.dtype), 'joint_violation': jv, 'angle_error_deg': ang,
              'root_error_m': (r_ach - ctrl['root_distance']).abs(), 'root_distance': r_ach,
              'direction': d_ach, 'wrench_quality': eps, 'torque': e['torque'],
-             'num_contact_vertices': n_cv.to(hand.dtype)}
+             'num_contact_vertices': n_cv.to(hand.dtype), 'table_clearance_m': clearance}
         return q, reasons
 
     def _wrench_check(self, sdf, verts: Tensor, ctrl: dict) -> tuple[Tensor, Tensor]:

@@ -1,0 +1,108 @@
+"""Corpus v3 (issue 13, table scenes; issue 14, contact-richer grasps): objects standing on a
+support plane get grasps whose hand and forearm stay above it and whose directions never come
+from under it, the plane is stored per object, whole-finger closing widens the closing pull,
+and the v1/v2 presets keep their signatures (the v3 fields are left out at their defaults)."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dcgrasp_ros.core.data import corpus as corpus_mod
+from dcgrasp_ros.core.data.corpus import PRESETS, build_corpus, load_corpus, support_plane
+from dcgrasp_ros.core.data.grasp_types import GRASP_TYPES
+from dcgrasp_ros.core.data.proxies import HandProxies
+from dcgrasp_ros.core.data.synthesis import GraspSynthesizer, SynthesisConfig
+from dcgrasp_ros.core.data.training_objects import sample_training_object
+from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance
+from dcgrasp_ros.core.hand.model import load_hand_model
+
+
+@pytest.fixture(scope='module')
+def hand():
+    return load_hand_model()
+
+
+def test_v3_fields_stay_out_of_older_signatures():
+    base = SynthesisConfig().signature_repr()
+    for field, value in (('close_whole_fingers', True), ('w_table', 1.0), ('max_up_direction', 0.5),
+                         ('max_below_table_m', 0.01)):
+        assert field not in base
+        assert f'{field}={value!r}' in SynthesisConfig(**{field: value}).signature_repr()
+    v3 = PRESETS['v3']
+    assert v3.table_share == 0.5 and dict(v3.synthesis)['close_whole_fingers'] is True
+    sigs = {n: corpus_mod._signature(PRESETS[n], 0, 'h', corpus_mod._synthesis_config(PRESETS[n]))
+            for n in ('default', 'v2', 'v3')}
+    assert len(set(sigs.values())) == 3
+
+
+def test_support_plane_puts_the_lowest_point_on_it():
+    obj = sample_training_object(np.random.default_rng(3), 'slab')
+    flat = 0
+    for seed in range(40):
+        plane = support_plane(obj.points, obj.extent, 1.0, np.random.default_rng(seed))
+        n, d = plane[:3], plane[3]
+        assert np.isclose(np.linalg.norm(n), 1.0) and np.count_nonzero(n) == 1
+        h = obj.points @ n + d
+        assert h.min() == pytest.approx(0.0, abs=1e-6) and h.max() > 0.0
+        flat += int(np.argmax(np.abs(n)) == int(np.argmin(obj.extent)))
+    assert 15 <= flat <= 40                      # FLAT_SHARE lie flat, the others on any face
+    assert support_plane(obj.points, obj.extent, 0.0, np.random.default_rng(0)) is None
+
+
+def test_directions_never_come_from_under_the_plane(hand):
+    syn = GraspSynthesizer(hand, SynthesisConfig())
+    plane = torch.tensor([0.0, 0.0, 1.0, 0.05], dtype=hand.dtype)
+    free = syn.sample_controls(400, torch.Generator().manual_seed(0))
+    table = syn.sample_controls(400, torch.Generator().manual_seed(0), plane)
+    up_free, up_table = free['direction'][:, 2], table['direction'][:, 2]
+    assert (up_free > 0.5).any()
+    assert float(up_table.max()) <= SynthesisConfig().max_up_direction + 1e-6
+    kept = up_free <= SynthesisConfig().max_up_direction           # the same draws otherwise
+    assert torch.equal(free['direction'][kept], table['direction'][kept])
+    assert torch.equal(free['root_distance'], table['root_distance'])
+    assert torch.equal(free['beta'], table['beta'])
+
+
+def test_whole_finger_closing_widens_the_pull(hand):
+    pads = HandProxies(hand, 60)
+    whole = HandProxies(hand, 60, close_whole_fingers=True)
+    wrap = GRASP_TYPES.index('power_wrap')
+    a, b = pads.type_close_mask[wrap] > 0, whole.type_close_mask[wrap] > 0
+    assert bool((a <= b).all()) and int(b.sum()) > int(a.sum()) + 10
+
+
+def test_a_table_object_keeps_hand_and_forearm_above_the_plane(hand, tmp_path):
+    """A tiny v3 build where every object stands on a table: the plane is stored, each kept
+    grasp's measured clearance (hand vertices and forearm capsule) is within the filter's 5 mm,
+    and its direction does not come from under the table."""
+    preset = replace(PRESETS['v3'], name='tiny_v3', num_objects=2, candidates_per_object=24,
+                     batch_size=24, objects_per_shard=1, iterations=60, sim_per_object=0,
+                     views_per_object=0, families=('cylinder', 'rounded_box'), table_share=1.0)
+    man = build_corpus(tmp_path, preset=preset, seed=2, progress=False)
+    c = load_corpus(tmp_path)
+    assert man['complete'] and len(c) > 0
+    assert c.object_plane.shape == (2, 4) and np.isfinite(c.object_plane).all()
+    cfg = corpus_mod._synthesis_config(preset)
+    plane = c.object_plane[c.object_index]                                   # (N, 4)
+    with torch.no_grad():
+        out = hand(torch.as_tensor(c.translation, dtype=hand.dtype),
+                   torch.as_tensor(c.pose, dtype=hand.dtype), torch.as_tensor(c.shape, dtype=hand.dtype))
+    for i in range(len(c)):
+        p = torch.as_tensor(plane[i], dtype=hand.dtype)
+        clear = hand_forearm_clearance(out.vertices[i:i + 1], out.joints[i:i + 1, 0],
+                                       forearm_axis(out.joints[i:i + 1]), p,
+                                       cfg.forearm_length_m, cfg.forearm_radius_m)
+        assert float(clear) >= -cfg.max_below_table_m - 1e-4
+        assert float(clear) == pytest.approx(float(c.quality['table_clearance_m'][i]), abs=1e-4)
+        assert float(c.direction[i] @ plane[i, :3]) <= cfg.max_up_direction + 0.05
+    assert 'below_table' in man['rejections']
+
+
+def test_older_shards_load_with_nan_planes(tmp_path):
+    preset = replace(PRESETS['smoke'], num_objects=1, candidates_per_object=8, batch_size=8,
+                     iterations=20)
+    build_corpus(tmp_path, preset=preset, seed=0, progress=False)
+    c = load_corpus(tmp_path)
+    assert c.object_plane.shape == (1, 4) and np.isnan(c.object_plane).all()
+    assert np.isnan(c.quality['table_clearance_m']).all()
