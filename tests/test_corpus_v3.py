@@ -1,7 +1,9 @@
 """Corpus v3 (issue 13, table scenes; issue 14, contact-richer grasps): objects standing on a
 support plane get grasps whose hand and forearm stay above it and whose directions never come
 from under it, the plane is stored per object, whole-finger closing widens the closing pull,
-and the v1/v2 presets keep their signatures (the v3 fields are left out at their defaults)."""
+and the v1/v2 presets keep their signatures (the v3 fields are left out at their defaults).
+Training with table codes encodes those objects with a patch of their table, and a pipeline
+with such a checkpoint encodes a request's support plane the same way."""
 from dataclasses import replace
 
 import numpy as np
@@ -14,8 +16,15 @@ from dcgrasp_ros.core.data.grasp_types import GRASP_TYPES
 from dcgrasp_ros.core.data.proxies import HandProxies
 from dcgrasp_ros.core.data.synthesis import GraspSynthesizer, SynthesisConfig
 from dcgrasp_ros.core.data.training_objects import sample_training_object
-from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance
+from dcgrasp_ros.core.diffusion.checkpoint import load_checkpoint
+from dcgrasp_ros.core.geometry.bps import BasisPointSet
+from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance, table_patch
 from dcgrasp_ros.core.hand.model import load_hand_model
+from dcgrasp_ros.core.pipeline.candidates import DiffusionCandidates
+from dcgrasp_ros.core.pipeline.config import PipelineConfig
+from dcgrasp_ros.core.pipeline.preprocess import ObjectCloud
+from dcgrasp_ros.core.training import preset_config, train
+from dcgrasp_ros.core.training.arrays import with_table_codes
 
 
 @pytest.fixture(scope='module')
@@ -106,3 +115,57 @@ def test_older_shards_load_with_nan_planes(tmp_path):
     c = load_corpus(tmp_path)
     assert c.object_plane.shape == (1, 4) and np.isnan(c.object_plane).all()
     assert np.isnan(c.quality['table_clearance_m']).all()
+
+
+def test_table_patch_lies_on_the_plane():
+    n = np.array([0.3, -0.4, 0.866])
+    n /= np.linalg.norm(n)
+    plane = np.r_[n, 0.07]
+    grid = table_patch(plane, 0.15, 0.005)
+    assert grid.dtype == np.float32 and 2500 < len(grid) < 3000
+    np.testing.assert_allclose(grid @ n + 0.07, 0.0, atol=1e-6)
+    foot = -0.07 * n
+    assert np.linalg.norm(grid - foot, axis=1).max() <= 0.15 + 1e-6
+    gaps = np.sort(np.linalg.norm(grid[1:] - grid[0], axis=1))
+    assert gaps[0] == pytest.approx(0.005, abs=1e-6)
+    np.testing.assert_array_equal(grid, table_patch(plane, 0.15, 0.005))   # a fixed function of n
+
+
+def test_table_codes_train_and_encode_the_plane(tmp_path, hand):
+    """Training with table codes re-encodes only the objects on a table (with the patch) and
+    drops their single views; the checkpoint records the patch, and the pipeline's candidate
+    source then encodes a request's plane with the cloud, and nothing more without one."""
+    preset = replace(PRESETS['v3'], name='tiny_v3', num_objects=2, candidates_per_object=24,
+                     batch_size=24, objects_per_shard=1, iterations=40, sim_per_object=0,
+                     views_per_object=2, families=('cylinder', 'capsule'), table_share=1.0)
+    build_corpus(tmp_path / 'c', preset=preset, seed=4, progress=False)
+    c = load_corpus(tmp_path / 'c')
+    assert len(c) > 0
+    planes = c.object_plane.copy()
+    planes[1] = np.nan                                              # the second object: no table
+    c = replace(c, object_plane=planes)
+    patch = {'radius_m': 0.15, 'spacing_m': 0.005}
+    t, count = with_table_codes(c, patch)
+    assert count == 1
+    assert not np.allclose(t.object_bps[0], c.object_bps[0])
+    np.testing.assert_array_equal(t.object_bps[1], c.object_bps[1])
+    assert not t.object_view_valid[0].any() and (t.object_view_valid[1] == c.object_view_valid[1]).all()
+    bps = BasisPointSet()
+    expect = bps.encode(np.concatenate([c.object_points[0], table_patch(planes[0], 0.15, 0.005)]))[0]
+    np.testing.assert_allclose(t.object_bps[0], expect.numpy(), atol=1e-6)
+
+    cfg = preset_config('tiny', steps=2, batch_size=8, log_every=1, checkpoint_every=10, val_fraction=0.0,
+                        warmup_steps=1, table_codes=True)
+    train(cfg, c, tmp_path / 'run', resume=False, progress=False)
+    ckpt = load_checkpoint(tmp_path / 'run' / 'final')
+    assert ckpt.bps_params['table_patch'] == patch
+    src = DiffusionCandidates.from_checkpoint(tmp_path / 'run' / 'final', hand, torch.device('cpu'),
+                                              PipelineConfig())
+    pts = torch.as_tensor(c.object_points[0], dtype=hand.dtype)
+    free = ObjectCloud(points=pts, normals=pts, centre=np.zeros(3), fps_ordered=False)
+    on_table = replace(free, support_plane=planes[0].astype(np.float64))
+    torch.testing.assert_close(src.encode(free)[0], torch.as_tensor(c.object_bps[0]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(src.encode(on_table)[0], torch.as_tensor(t.object_bps[0]), atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match='table_codes'):
+        train(cfg, replace(c, object_plane=np.full_like(planes, np.nan)), tmp_path / 'none',
+              resume=False, progress=False)

@@ -2,7 +2,7 @@
 
     dcgrasp train --data data/corpus --out runs/NAME [--config small|default|large] [--steps N]
                   [--resume] [--seed K] [--device cpu|cuda] [--baseline] [--time-budget SECONDS]
-                  [--view-share P] [--min-vcon PCT] [--init-from CHECKPOINT]
+                  [--view-share P] [--min-vcon PCT] [--table-codes] [--init-from CHECKPOINT]
 
 Several processes: `torchrun --nproc_per_node=P -m dcgrasp_ros.cli train ...` (DDP).
 """
@@ -44,6 +44,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help='train only on grasps with at least this V-Con (percent of hand vertices '
                         'within 1 cm, from the corpus quality; issue 14); validation keeps all '
                         '(default: 0, every grasp)')
+    p.add_argument('--table-codes', action='store_true',
+                   help='encode the objects that stand on a support plane (corpus v3) with a patch of '
+                        'the table in their BPS, as the pipeline then does for requests with a plane '
+                        '(issue 13)')
     p.add_argument('--init-from', default=None, metavar='CHECKPOINT',
                    help='start from this checkpoint\'s weights and normalisation (a warm start, e.g. '
                         'the shipped weights fine-tuned on a new corpus); same model config and hand')
@@ -72,6 +76,8 @@ def run(args) -> int:
         overrides['view_share'] = float(args.view_share)
     if args.min_vcon is not None:
         overrides['min_vcon_pct'] = float(args.min_vcon)
+    if args.table_codes:
+        overrides['table_codes'] = True
     if args.init_from:
         overrides['init_from'] = str(Path(args.init_from).resolve())
     if args.time_budget is not None:

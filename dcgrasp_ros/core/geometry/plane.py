@@ -185,6 +185,38 @@ def detect_support_plane(points, *, threshold_m: float, generator: np.random.Gen
     return None
 
 
+TABLE_PATCH_SPACING_M = 0.005
+"""Grid pitch of :func:`table_patch`, metres."""
+TABLE_PATCH_RADIUS_M = 0.15
+"""Radius of :func:`table_patch`: the BPS basis radius (``geometry.bps.DEFAULT_RADIUS``)."""
+
+
+def table_patch(plane, radius_m: float = TABLE_PATCH_RADIUS_M,
+                spacing_m: float = TABLE_PATCH_SPACING_M) -> np.ndarray:
+    """Points ``(P, 3)`` float32 on the plane ``[n, d]`` (unit ``n``): a square grid of pitch
+    ``spacing_m`` within ``radius_m`` of the foot of the origin. The grid's axes are a fixed
+    function of ``n`` (``u = n x e_k`` for the axis ``e_k`` least aligned with ``n``, ``v = n x
+    u``), so that the corpus (training) and the pipeline (inference) encode the same table.
+
+    A model trained on table scenes (corpus v3, ``TrainConfig.table_codes``) encodes the object
+    cloud together with this patch in its BPS (radius ``radius_m`` = the basis radius: the
+    nearest plane point of a basis point is its foot, within that radius of the origin's), so
+    the candidates know where the table is; the patch never enters the refinement. The
+    checkpoint records both numbers (``bps_params['table_patch']``)."""
+    p = np.asarray(plane, dtype=np.float64).reshape(4)
+    n = p[:3] / max(float(np.linalg.norm(p[:3])), MIN_PLANE_NORMAL)
+    a = np.eye(3)[int(np.argmin(np.abs(n)))]
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    k = int(np.floor(float(radius_m) / float(spacing_m)))
+    i, j = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing='ij')
+    keep = (i * i + j * j) * float(spacing_m) ** 2 <= float(radius_m) ** 2
+    foot = -p[3] * n                                                   # the origin's foot
+    grid = foot + float(spacing_m) * (i[keep, None] * u + j[keep, None] * v)
+    return grid.astype(np.float32)
+
+
 def forearm_axis(joints: Tensor) -> Tensor:
     """Unit forearm axis of posed hands ``joints (B, 16, 3)`` (MANO order): wrist -> middle
     knuckle (joint 4), the forearm lying behind the wrist along minus it. -> (B, 3).

@@ -37,6 +37,7 @@ from dcgrasp_ros.core.common.rotation import rot6d_to_matrix
 from dcgrasp_ros.core.diffusion.guidance import DPGuidanceConfig, profile_consistency_energy
 from dcgrasp_ros.core.diffusion.sampler import DiffusionSampler
 from dcgrasp_ros.core.geometry.bps import BasisPointSet
+from dcgrasp_ros.core.geometry.plane import table_patch
 from dcgrasp_ros.core.hand.placement import place_hand
 from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.metrics.wrench import wrench_quality
@@ -158,6 +159,20 @@ class DiffusionCandidates:
         self.sampler = sampler
         self.bps = bps
         self.config = config
+        self.table_codes = (sampler.bps_params or {}).get('table_patch')
+        """``{'radius_m', 'spacing_m'}`` when the checkpoint was trained on table scenes
+        (``TrainConfig.table_codes``): a request's support plane is then encoded with the cloud."""
+
+    def encode(self, cloud: ObjectCloud) -> Tensor:
+        """The BPS code (1, B) of the centred cloud; with a checkpoint trained on table scenes
+        and a request with a support plane, of the cloud plus a patch of the plane
+        (``geometry.plane.table_patch``, as the training corpus was encoded)."""
+        pts = cloud.points.detach().float().cpu()
+        if self.table_codes and cloud.support_plane is not None:
+            grid = table_patch(cloud.support_plane, float(self.table_codes['radius_m']),
+                               float(self.table_codes['spacing_m']))
+            pts = torch.cat([pts, torch.from_numpy(grid)])
+        return self.bps.encode(pts).to(self.sampler.device)
 
     @classmethod
     def from_checkpoint(cls, path: Path, hand, device: torch.device,
@@ -189,7 +204,7 @@ class DiffusionCandidates:
     def candidates(self, cloud: ObjectCloud, controls: Controls, generator: torch.Generator,
                    progress: ProgressFn | None = None) -> Candidates:
         cfg, hand, s = self.config, self.hand, self.sampler
-        bps = self.bps.encode(cloud.points.detach().float().cpu()).to(s.device)   # (1, 4096)
+        bps = self.encode(cloud)                                       # (1, 4096)
         with torch.no_grad():
             rest = hand.rest_vertices(controls.shape)                  # (N, S, 3)
         dp_fn, dp_cfg = self.dp_guidance(cloud, controls)

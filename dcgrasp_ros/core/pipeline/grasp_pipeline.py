@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -335,6 +335,7 @@ class GraspPipeline:
                               self.device)
         controls = draw_controls(request, seed, self.hand.dtype, self.device)
         plane = None if scene.plane is None else shift_plane(scene.plane, cloud.centre)
+        cloud = replace(cloud, support_plane=plane)
         gen = torch.Generator().manual_seed(seed)
         t_pre = time.perf_counter()
         notify(progress, 'sampling', 0.0)

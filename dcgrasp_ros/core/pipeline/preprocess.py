@@ -30,6 +30,7 @@ class ObjectCloud:
     normals: Tensor                     # (P, 3) unit, outward
     centre: np.ndarray                  # (3,) float64, the centre in the caller's frame
     fps_ordered: bool                   # points are in farthest-point order (downsampled)
+    support_plane: np.ndarray | None = None  # (4,) the request's table in this (centred) frame
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from dcgrasp_ros.core.geometry import farthest_point_indices
 
 __all__ = ['SyntheticCorpus', 'synthetic_corpus', 'TrainingArrays', 'prepare_arrays', 'split_by_object',
            'Normalization', 'compute_normalization', 'ShardedBatches', 'gather_batch', 'corpus_value',
-           'corpus_bps_params', 'corpus_bps_basis', 'view_choice', 'STD_FLOOR']
+           'corpus_bps_params', 'corpus_bps_basis', 'view_choice', 'with_table_codes', 'STD_FLOOR']
 
 STD_FLOOR = 1e-4
 REQUIRED = ('shape', 'direction', 'root_distance', 'translation', 'object_id')
@@ -113,6 +113,41 @@ def corpus_bps_params(corpus) -> dict:
         from dcgrasp_ros.core.geometry.bps import DEFAULT_RADIUS
         out = {'radius': DEFAULT_RADIUS, 'seed': 0, 'assumed': True}
     return out
+
+
+def with_table_codes(corpus, patch: dict):
+    """``(corpus', count)``: a copy of a loaded corpus (``CorpusArrays``) whose objects that
+    stand on a support plane (finite ``object_plane`` rows, corpus v3) have the BPS of their
+    cloud plus a patch of the plane (``geometry.plane.table_patch`` with ``patch``'s
+    ``radius_m`` and ``spacing_m``; the corpus' basis) and no
+    single views (``object_view_valid`` False: their view codes show no table), and the count
+    of such objects. Unchanged (count 0) for a corpus without planes."""
+    from dataclasses import replace as replace_fields
+
+    from dcgrasp_ros.core.geometry.bps import BasisPointSet
+    from dcgrasp_ros.core.geometry.plane import table_patch
+    planes = corpus_value(corpus, 'object_plane')
+    if planes is None:
+        return corpus, 0
+    rows = np.nonzero(np.isfinite(np.asarray(planes, np.float64)).all(1))[0]
+    if not len(rows):
+        return corpus, 0
+    basis = corpus_bps_basis(corpus)
+    params = corpus_bps_params(corpus)
+    bps_codes = np.array(corpus_value(corpus, 'object_bps'), np.float32, copy=True)
+    enc = BasisPointSet.from_state_dict({'basis': basis}) if basis is not None else \
+        BasisPointSet(bps_codes.shape[1], float(params.get('radius', 0.15)), int(params.get('seed', 0)))
+    points = np.asarray(corpus_value(corpus, 'object_points'), np.float32)
+    for r in rows:
+        grid = table_patch(planes[r], float(patch['radius_m']), float(patch['spacing_m']))
+        bps_codes[r] = enc.encode(np.concatenate([points[r], grid]))[0].numpy()
+    changes = {'object_bps': bps_codes}
+    valid = corpus_value(corpus, 'object_view_valid')
+    if valid is not None:
+        valid = np.array(valid, bool, copy=True)
+        valid[rows] = False
+        changes['object_view_valid'] = valid
+    return replace_fields(corpus, **changes), int(len(rows))
 
 
 def _sample_array(corpus, name: str, tail: tuple, n: int) -> np.ndarray:

@@ -54,6 +54,11 @@ class TrainConfig:
                                        # 'vcon_pct', percent of hand vertices within 1 cm) is at
                                        # least this (issue 14: contact-rich grasps); validation
                                        # keeps every grasp of its held-out objects
+    table_codes: bool = False          # encode the corpus objects that stand on a support plane
+                                       # (corpus v3 object_plane) with a patch of it in their BPS
+                                       # (geometry.plane.table_patch); their single views are left
+                                       # out; the checkpoint records it (bps 'table_patch_m') and
+                                       # the pipeline then encodes a request's plane the same way
     init_from: str = ''                # a checkpoint directory: start from its EMA weights and keep its
                                        # normalisation (a warm start; same model config, hand and BPS)
 

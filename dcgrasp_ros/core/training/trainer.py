@@ -41,7 +41,9 @@ from dcgrasp_ros.core.diffusion.model import Denoiser, DenoiserConfig, count_par
 from dcgrasp_ros.core.diffusion.schedule import NoiseSchedule
 from dcgrasp_ros.core.training.arrays import (Normalization, ShardedBatches, TrainingArrays, corpus_value,
                                               compute_normalization, corpus_bps_basis, corpus_bps_params,
-                                              gather_batch, prepare_arrays, split_by_object, view_choice)
+                                              gather_batch, prepare_arrays, split_by_object, view_choice,
+                                              with_table_codes)
+from dcgrasp_ros.core.geometry.plane import TABLE_PATCH_RADIUS_M, TABLE_PATCH_SPACING_M
 from dcgrasp_ros.core.training.config import TrainConfig
 
 __all__ = ['STATE_FILE', 'LOG_FILE', 'TrainResult', 'Trainer', 'train', 'diffusion_loss', 'validation_loss',
@@ -163,6 +165,14 @@ class Trainer:
         if self.is_main:
             out_dir.mkdir(parents=True, exist_ok=True)
         self.corpus = _load_corpus(corpus)
+        self.bps_params = corpus_bps_params(self.corpus)
+        if config.table_codes:
+            patch = {'radius_m': TABLE_PATCH_RADIUS_M, 'spacing_m': TABLE_PATCH_SPACING_M}
+            self.corpus, n_table = with_table_codes(self.corpus, patch)
+            if not n_table:
+                raise ValueError('TrainConfig.table_codes: the corpus has no object on a support '
+                                 'plane (object_plane; build corpus v3, `dcgrasp corpus --preset v3`)')
+            self.bps_params['table_patch'] = patch
         model_cfg = replace(config.model, p_drop_shape=config.p_drop_shape, p_drop_pose=config.p_drop_pose)
         init_meta = read_checkpoint_config(config.init_from) if config.init_from else None
         if init_meta is not None:      # a warm start keeps the checkpoint's rest-vertex subset
@@ -386,7 +396,7 @@ class Trainer:
         save_checkpoint(self.out_dir / ('final' if final else 'last'), self.ema,
                         training_summary=self._summary(step_done), schedule_config=config.schedule,
                         target_mean=norm.target_mean.cpu(), target_std=norm.target_std.cpu(),
-                        hand_model_id=self.arrays.hand_model_id, bps_params=corpus_bps_params(self.corpus),
+                        hand_model_id=self.arrays.hand_model_id, bps_params=self.bps_params,
                         bps_basis=corpus_bps_basis(self.corpus), training_data_version=self.arrays.data_version)
 
     # -- the run -----------------------------------------------------------------------------
