@@ -1,4 +1,6 @@
 """Candidate sources of the pipeline: the protocol seam, the placement and diffusion sources."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -144,12 +146,13 @@ def test_the_pool_refines_the_candidates_above_the_table_and_least_deep(pipe):
     src = Fixed(Candidates(t, pose, torch.cat([place.target_profile] * 2)), pipe.config)
     plane = np.array([0.0, 0.0, 1.0, 0.45])                                  # z = -0.45
     rc = pipe.config.refinement
-    got = pooled_candidates(src, hand, cloud, controls, torch.Generator(), plane, 2, -0.005,
+    on_table = replace(cloud, support_plane=plane)
+    got = pooled_candidates(src, hand, on_table, controls, torch.Generator(), 2, -0.005,
                             rc.forearm_length_m, 0.0, rc.tau_col)
     assert src.asked == [6]
     np.testing.assert_allclose(got.translation.numpy(), t[[3, 4, 5]].numpy())
-    for pool, p in ((1, plane), (2, None)):
-        same = pooled_candidates(src, hand, cloud, controls, torch.Generator(), p, pool, -0.005,
+    for pool, c in ((1, on_table), (2, cloud)):
+        same = pooled_candidates(src, hand, c, controls, torch.Generator(), pool, -0.005,
                                  rc.forearm_length_m, 0.0, rc.tau_col)
         np.testing.assert_allclose(same.translation.numpy(), t[:3].numpy())
     assert src.asked == [6, 3, 3]
@@ -167,7 +170,7 @@ def test_the_pool_of_complete_clouds_and_the_wrench_ranking(pipe):
     target[2:] = 0.0                                                        # every vertex a contact
     src = Fixed(Candidates(t, pose, target), pipe.config)
     rc = pipe.config.refinement
-    args = (src, hand, cloud, controls, torch.Generator(), None, 2, -0.005, rc.forearm_length_m,
+    args = (src, hand, cloud, controls, torch.Generator(), 2, -0.005, rc.forearm_length_m,
             0.0, rc.tau_col)
     untouched = pooled_candidates(*args)                                    # support_plane scope
     np.testing.assert_allclose(untouched.translation.numpy(), t[:2].numpy())

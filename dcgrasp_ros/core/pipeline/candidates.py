@@ -227,15 +227,15 @@ WRENCH_RANK_MAX_DEPTH_M = 0.01
 
 
 def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, controls: Controls,
-                      generator: torch.Generator, plane, pool: int, min_clearance_m: float,
+                      generator: torch.Generator, pool: int, min_clearance_m: float,
                       forearm_length_m: float, forearm_radius_m: float, tau_col: float,
                       progress: ProgressFn | None = None, *, scope: str = 'support_plane',
                       rank: str = 'depth', contact_target_m: float = 0.01) -> Candidates:
     """N candidates for ``controls`` chosen from ``pool x N`` of ``source``, stable order.
 
-    With ``plane`` (the centred frame's ``[n, d]``) first by how far hand and forearm reach
-    below it (``max(min_clearance_m - clearance, 0)``, to 0.1 mm); then, ``rank='depth'``, by
-    the deepest hand vertex in the object (nearest-point signed distance to ``cloud`` of the
+    With ``cloud.support_plane`` (the centred frame's ``[n, d]``) first by how far hand and
+    forearm reach below it (``max(min_clearance_m - clearance, 0)``, to 0.1 mm); then,
+    ``rank='depth'``, by the deepest hand vertex in the object (nearest-point signed distance to ``cloud`` of the
     vertices inside its bounding box, ``refinement.energy.vertex_depths``; depths up to
     ``tau_col``, which the refinement tolerates, tie), or ``rank='wrench'``: candidates
     deeper than ``WRENCH_RANK_MAX_DEPTH_M`` last, then the largest Ferrari-Canny epsilon
@@ -245,6 +245,7 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
     if scope not in POOL_SCOPES or rank not in POOL_RANKS:
         raise ValueError(f'candidate pool: scope {scope!r} (accepted: {POOL_SCOPES}), rank '
                          f'{rank!r} (accepted: {POOL_RANKS})')
+    plane = cloud.support_plane
     if pool <= 1 or (plane is None and scope == 'support_plane'):
         return source.candidates(cloud, controls, generator, progress)
     n = controls.direction.shape[0]

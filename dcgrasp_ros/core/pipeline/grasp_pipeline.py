@@ -340,7 +340,7 @@ class GraspPipeline:
         t_pre = time.perf_counter()
         notify(progress, 'sampling', 0.0)
         rcfg = self._refinement_config(refine_iterations)
-        cand = pooled_candidates(self.source, self.hand, cloud, controls, gen, plane,
+        cand = pooled_candidates(self.source, self.hand, cloud, controls, gen,
                                  self.config.candidate_pool if plane is None
                                  else self.config.candidate_pool_table,
                                  self.config.min_table_clearance_m,
