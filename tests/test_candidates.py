@@ -199,12 +199,17 @@ def test_requests_with_a_table_draw_the_table_pool():
 
         def candidates(self, cloud, controls, generator, progress=None):
             asked.append(controls.direction.shape[0])
+            seen.append((cloud.support_plane is not None, cloud.single_view))
             return inner.candidates(cloud, controls, generator, progress)
+    seen = []
     pipe.source = Counting()
     pipe.generate(pts, nrm, req)
     below = float(pts[:, 2].min()) - 0.001                                   # a table under it
-    pipe.generate(pts, nrm, GraspRequest(direction=(0.0, 0.0, -1.0), root_distance=0.08,
-                                         num_samples=2, seed=4, support_plane=[0, 0, 1, -below]))
-    assert asked == [4, 6]
+    table = GraspRequest(direction=(0.0, 0.0, -1.0), root_distance=0.08, num_samples=2, seed=4,
+                         support_plane=[0, 0, 1, -below])
+    pipe.generate(pts, nrm, table)
+    pipe.generate(pts, None, replace(table, viewpoint=(0.0, -0.5, 0.3)))     # a view: no normals
+    assert asked == [4, 6, 6]
+    assert seen == [(False, False), (True, False), (True, True)]             # what encode sees
     with pytest.raises(ValueError, match='candidate_pool_table'):
         PipelineConfig(candidate_pool_table=0)

@@ -134,7 +134,8 @@ def test_table_patch_lies_on_the_plane():
 def test_table_codes_train_and_encode_the_plane(tmp_path, hand):
     """Training with table codes re-encodes only the objects on a table (with the patch) and
     drops their single views; the checkpoint records the patch, and the pipeline's candidate
-    source then encodes a request's plane with the cloud, and nothing more without one."""
+    source then encodes a request's plane with the cloud, and nothing more without one or (as
+    no training view had a table) for a single view."""
     preset = replace(PRESETS['v3'], name='tiny_v3', num_objects=2, candidates_per_object=24,
                      batch_size=24, objects_per_shard=1, iterations=40, sim_per_object=0,
                      views_per_object=2, families=('cylinder', 'capsule'), table_share=1.0)
@@ -166,6 +167,11 @@ def test_table_codes_train_and_encode_the_plane(tmp_path, hand):
     on_table = replace(free, support_plane=planes[0].astype(np.float64))
     torch.testing.assert_close(src.encode(free)[0], torch.as_tensor(c.object_bps[0]), atol=1e-6, rtol=0)
     torch.testing.assert_close(src.encode(on_table)[0], torch.as_tensor(t.object_bps[0]), atol=1e-6, rtol=0)
+    # its training saw no single view with a table, so a view on a table is encoded without it
+    view = replace(on_table, single_view=True)
+    torch.testing.assert_close(src.encode(view)[0], torch.as_tensor(c.object_bps[0]), atol=1e-6, rtol=0)
+    src.table_codes = dict(patch, views=True)                     # a checkpoint whose views had it
+    torch.testing.assert_close(src.encode(view)[0], torch.as_tensor(t.object_bps[0]), atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match='table_codes'):
         train(cfg, replace(c, object_plane=np.full_like(planes, np.nan)), tmp_path / 'none',
               resume=False, progress=False)

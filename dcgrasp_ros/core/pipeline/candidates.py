@@ -166,9 +166,14 @@ class DiffusionCandidates:
     def encode(self, cloud: ObjectCloud) -> Tensor:
         """The BPS code (1, B) of the centred cloud; with a checkpoint trained on table scenes
         and a request with a support plane, of the cloud plus a patch of the plane
-        (``geometry.plane.table_patch``, as the training corpus was encoded)."""
+        (``geometry.plane.table_patch``, as the training corpus was encoded). A single view
+        gets the patch only from a checkpoint whose training views had it (``table_patch``
+        ``views`` true): one trained on table objects' complete clouds alone never saw a view
+        with a table, and its views, rendered without one, are what it knows."""
         pts = cloud.points.detach().float().cpu()
-        if self.table_codes and cloud.support_plane is not None:
+        with_views = bool(self.table_codes and self.table_codes.get('views', False))
+        if self.table_codes and cloud.support_plane is not None and (
+                with_views or not cloud.single_view):
             grid = table_patch(cloud.support_plane, float(self.table_codes['radius_m']),
                                float(self.table_codes['spacing_m']))
             pts = torch.cat([pts, torch.from_numpy(grid)])

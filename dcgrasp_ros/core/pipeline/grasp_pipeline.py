@@ -335,7 +335,7 @@ class GraspPipeline:
                               self.device)
         controls = draw_controls(request, seed, self.hand.dtype, self.device)
         plane = None if scene.plane is None else shift_plane(scene.plane, cloud.centre)
-        cloud = replace(cloud, support_plane=plane)
+        cloud = replace(cloud, support_plane=plane, single_view=scene.single_view)
         gen = torch.Generator().manual_seed(seed)
         t_pre = time.perf_counter()
         notify(progress, 'sampling', 0.0)

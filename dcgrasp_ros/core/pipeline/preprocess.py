@@ -31,6 +31,7 @@ class ObjectCloud:
     centre: np.ndarray                  # (3,) float64, the centre in the caller's frame
     fps_ordered: bool                   # points are in farthest-point order (downsampled)
     support_plane: np.ndarray | None = None  # (4,) the request's table in this (centred) frame
+    single_view: bool = False           # one sensor view (Scene.single_view), completed or not
 
 
 @dataclass(frozen=True)
