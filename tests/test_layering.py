@@ -19,7 +19,7 @@ ALLOWED = {
     'metrics': {'common', 'geometry', 'hand'},
     'pipeline': {'common', 'geometry', 'hand', 'diffusion', 'refinement', 'metrics', 'robot'},
     'data': {'common', 'geometry', 'hand', 'refinement', 'metrics'},
-    'training': {'common', 'geometry', 'hand', 'diffusion', 'data'},
+    'training': {'common', 'geometry', 'hand', 'diffusion', 'data', 'pipeline'},
     'evaluation': {'common', 'geometry', 'hand', 'diffusion', 'refinement', 'metrics', 'pipeline',
                    'data', 'robot'},
     'robot': {'common', 'geometry', 'hand'},

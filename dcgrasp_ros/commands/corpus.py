@@ -3,6 +3,7 @@ optionally write its report (statistics, histograms, a gallery) to a directory.
 
     dcgrasp corpus --out data/corpus --preset default --seed 0 --workers 2
     dcgrasp corpus --out data/corpus --report-only --report docs/corpus
+    dcgrasp corpus --out data/corpus_v3 --preset v3 --scene-views data/corpus_v3_views
 """
 from __future__ import annotations
 
@@ -30,6 +31,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument('--status-file', default=None,
                    help='append CORPUS_PARTIAL/CORPUS_READY lines to this file')
     p.add_argument('--hand-model', default=None, help='"builtin" (default) or MANO_RIGHT.pkl')
+    p.add_argument('--scene-views', default=None, metavar='DIR',
+                   help='after the build, render every object\'s single views again and encode them '
+                        'as the pipeline preprocesses a request (table objects on their plane, with '
+                        'the table patch: train with --table-codes) into DIR, for `dcgrasp train '
+                        '--scene-views DIR` (resumable)')
     return p
 
 
@@ -45,6 +51,18 @@ def run(args) -> int:
         print(f'corpus: {man["num_samples"]} grasps on {man["num_objects"]} objects in '
               f'{out} ({time.time() - t0:.0f} s this run, acceptance '
               f'{man["acceptance_rate"]}, {man["accepted_per_s"]} accepted/s overall)')
+    if args.scene_views:
+        import numpy as np
+
+        from dcgrasp_ros.core.data.corpus import load_corpus
+        from dcgrasp_ros.core.geometry.plane import TABLE_PATCH_RADIUS_M, TABLE_PATCH_SPACING_M
+        from dcgrasp_ros.core.training.scene_views import build_scene_views
+        planes = load_corpus(out).object_plane
+        on_table = planes is not None and bool(np.isfinite(planes).all(1).any())
+        patch = {'radius_m': TABLE_PATCH_RADIUS_M, 'spacing_m': TABLE_PATCH_SPACING_M} if on_table else None
+        t0 = time.time()
+        build_scene_views(out, args.scene_views, table_patch=patch)
+        print(f'scene views: {args.scene_views} ({time.time() - t0:.0f} s this run)')
     if args.report or args.report_only:
         from dcgrasp_ros.core.evaluation.corpus_report import write_report
         report_dir = Path(args.report or 'docs/corpus')

@@ -48,6 +48,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help='encode the objects that stand on a support plane (corpus v3) with a patch of '
                         'the table in their BPS, as the pipeline then does for requests with a plane '
                         '(issue 13)')
+    p.add_argument('--scene-views', default=None, metavar='DIR',
+                   help='single views as the pipeline preprocesses them (`dcgrasp corpus --scene-views '
+                        'DIR`) in place of the corpus\' raw ones; needs --view-share > 0')
     p.add_argument('--init-from', default=None, metavar='CHECKPOINT',
                    help='start from this checkpoint\'s weights and normalisation (a warm start, e.g. '
                         'the shipped weights fine-tuned on a new corpus); same model config and hand')
@@ -78,6 +81,8 @@ def run(args) -> int:
         overrides['min_vcon_pct'] = float(args.min_vcon)
     if args.table_codes:
         overrides['table_codes'] = True
+    if args.scene_views:
+        overrides['scene_views'] = str(args.scene_views)
     if args.init_from:
         overrides['init_from'] = str(Path(args.init_from).resolve())
     if args.time_budget is not None:

@@ -36,7 +36,8 @@ import numpy as np
 from dcgrasp_ros.core import geometry
 from dcgrasp_ros.core.geometry.camera import Intrinsics, orbit_pose, render_view
 
-__all__ = ['ViewConfig', 'render_object_views', 'encode_views', 'object_view_codes']
+__all__ = ['ViewConfig', 'render_object_views', 'render_scene_views', 'encode_views',
+           'object_view_codes']
 
 TABLE_WORLD = (0.0, 0.0, 1.0, 0.0)
 MIN_VIEW_POINTS = 32
@@ -85,24 +86,61 @@ def _face_on_rotation(vertices: np.ndarray, rng: np.random.Generator) -> np.ndar
 def render_object_views(mesh, rng: np.random.Generator, config: ViewConfig = ViewConfig()) -> list:
     """Observed points of each view of ``mesh`` (a closed trimesh in the object frame), each
     ``(M_i, 3)`` in the object frame, table leftovers included (see the module docstring)."""
+    return [points for points, _ in render_scene_views(mesh, None, rng, config)]
+
+
+def _plane_frame(plane: np.ndarray) -> np.ndarray:
+    """Object -> world rotation whose last row is the plane's unit normal (world +z up)."""
+    n = np.asarray(plane[:3], dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    u = np.cross(n, np.eye(3)[int(np.argmin(np.abs(n)))])
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(n, u), n])
+
+
+def _face_on_azimuth(world: np.ndarray, rng: np.random.Generator) -> float:
+    """Azimuth (deg) of a camera looking along the smallest horizontal principal axis of
+    ``world (V, 3)`` vertices, from either side."""
+    xy = world[:, :2] - world[:, :2].mean(0)
+    _, vecs = np.linalg.eigh(xy.T @ xy)
+    a = vecs[:, 0] * (1.0 if rng.random() < 0.5 else -1.0)
+    return float(np.degrees(np.arctan2(a[1], a[0])))
+
+
+def render_scene_views(mesh, plane, rng: np.random.Generator,
+                       config: ViewConfig = ViewConfig()) -> list:
+    """``[(points (M_i, 3), eye (3,))]`` per view of ``mesh`` (object frame), ``eye`` the
+    camera's position in the object frame. ``plane`` None: the scenes of the module docstring
+    (the object upright on the table z = 0, face-on views turned to their face). With a support
+    plane ``[n, d]`` (corpus v3, the object's lowest point on it) the object stands on that
+    plane as the corpus placed it: the table is the plane, elevated views look down on it, and
+    a face-on view looks horizontally along the object's smallest horizontal principal axis
+    from the height of its centre."""
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     out = []
     for v in range(int(config.num_views)):
         face_on = v >= int(config.num_views) - int(config.face_on_views)
-        R = _face_on_rotation(verts, rng) if face_on else np.eye(3)
-        world = verts @ R.T
-        shift = np.array([0.0, 0.0, -world[:, 2].min()])
+        if plane is not None:
+            R = _plane_frame(plane)
+            shift = np.array([0.0, 0.0, float(plane[3])])
+        else:
+            R = _face_on_rotation(verts, rng) if face_on else np.eye(3)
+            shift = np.array([0.0, 0.0, -(verts @ R.T)[:, 2].min()])
         world_mesh = mesh.copy()
-        world_mesh.vertices = world + shift
+        world_mesh.vertices = verts @ R.T + shift
         target = world_mesh.bounds.mean(0)
         elevation = 0.0 if face_on else float(rng.uniform(*config.elevation_range_deg))
-        azimuth = 0.0 if face_on else float(rng.uniform(0.0, 360.0))
+        if not face_on:
+            azimuth = float(rng.uniform(0.0, 360.0))
+        else:
+            azimuth = _face_on_azimuth(np.asarray(world_mesh.vertices), rng) if plane is not None else 0.0
         pose = orbit_pose(target, float(rng.uniform(*config.distance_range_m)), elevation, azimuth)
         dv = render_view(world_mesh, pose, rng, intrinsics=config.intrinsics,
                          noise_m=float(rng.uniform(*config.noise_range_m)),
                          table_plane_world=TABLE_WORLD,
                          table_fraction=float(rng.uniform(*config.table_fraction_range)))
-        out.append((dv.to_world(dv.points) - shift) @ R)          # world -> object frame
+        out.append(((dv.to_world(dv.points) - shift) @ R,                 # world -> object frame
+                    (pose[:3, 3] - shift) @ R))
     return out
 
 

@@ -164,20 +164,8 @@ class DiffusionCandidates:
         (``TrainConfig.table_codes``): a request's support plane is then encoded with the cloud."""
 
     def encode(self, cloud: ObjectCloud) -> Tensor:
-        """The BPS code (1, B) of the centred cloud; with a checkpoint trained on table scenes
-        and a request with a support plane, of the cloud plus a patch of the plane
-        (``geometry.plane.table_patch``, as the training corpus was encoded). A single view
-        gets the patch only from a checkpoint whose training views had it (``table_patch``
-        ``views`` true): one trained on table objects' complete clouds alone never saw a view
-        with a table, and its views, rendered without one, are what it knows."""
-        pts = cloud.points.detach().float().cpu()
-        with_views = bool(self.table_codes and self.table_codes.get('views', False))
-        if self.table_codes and cloud.support_plane is not None and (
-                with_views or not cloud.single_view):
-            grid = table_patch(cloud.support_plane, float(self.table_codes['radius_m']),
-                               float(self.table_codes['spacing_m']))
-            pts = torch.cat([pts, torch.from_numpy(grid)])
-        return self.bps.encode(pts).to(self.sampler.device)
+        """The BPS code (1, B) of the cloud as the checkpoint was trained (:func:`encode_cloud`)."""
+        return encode_cloud(self.bps, cloud, self.table_codes).to(self.sampler.device)
 
     @classmethod
     def from_checkpoint(cls, path: Path, hand, device: torch.device,
@@ -225,6 +213,23 @@ class DiffusionCandidates:
             target = contact_target(hand, trans, pose, controls.shape, cloud,
                                     cfg.placement_contact_offset_m)
         return Candidates(translation=trans, pose=pose, target_profile=target)
+
+
+def encode_cloud(bps, cloud: ObjectCloud, table_codes: dict | None) -> Tensor:
+    """The BPS code (1, B) of the centred ``cloud``; with ``table_codes`` (a checkpoint trained
+    on table scenes: ``bps_params['table_patch']``) and a support plane, of the cloud plus a
+    patch of the plane (``geometry.plane.table_patch``, as the training corpus was encoded). A
+    single view gets the patch only when the training views had it (``table_codes['views']``):
+    a checkpoint trained on table objects' complete clouds alone never saw a view with a table,
+    and its views, rendered without one, are what it knows. The training's scene views
+    (``training.scene_views``) are encoded by this function too."""
+    pts = cloud.points.detach().float().cpu()
+    with_views = bool(table_codes and table_codes.get('views', False))
+    if table_codes and cloud.support_plane is not None and (with_views or not cloud.single_view):
+        grid = table_patch(cloud.support_plane, float(table_codes['radius_m']),
+                           float(table_codes['spacing_m']))
+        pts = torch.cat([pts, torch.from_numpy(grid)])
+    return bps.encode(pts)
 
 
 WRENCH_RANK_MAX_DEPTH_M = 0.01

@@ -85,7 +85,7 @@ from dcgrasp_ros.core.pipeline.robot_stage import ROBOT_HAND_NONE, RobotStage
 from dcgrasp_ros.core.robot.grasps import RobotGrasps
 from dcgrasp_ros.core.refinement.refine import RefinementResult, refine
 
-__all__ = ['GraspRequest', 'PipelineConfig', 'GraspResult', 'GraspPipeline', 'GraspQuality',
+__all__ = ['GraspRequest', 'PipelineConfig', 'GraspResult', 'GraspPipeline', 'GraspQuality', 'request_cloud',
            'to_npz_dict', 'select_best', 'DEFAULT_CHECKPOINT', 'METRIC_KEYS', 'ROOT_DISTANCE_RANGE',
            'SAMPLED_ROOT_DISTANCE_RANGE', 'MAX_ABS_BETA', 'MAX_SAMPLES', 'NO_CHECKPOINT',
            'CONTACT_THRESHOLD_M', 'joint_position_names', 'NPZ_KEYS', 'PRE_GRASP_NPZ_KEYS',
@@ -228,6 +228,26 @@ def _np32(x: torch.Tensor) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
+def request_cloud(points, normals, request: GraspRequest, config: PipelineConfig, seed: int,
+                  dtype: torch.dtype, device: torch.device) -> tuple[ObjectCloud, Scene]:
+    """Step 1 of a request: the scene (``scene.prepare_scene``: table points dropped, normals of
+    a view estimated from the viewpoint; ``complete_view`` with ``view_completion='mirror'``)
+    when the request has a viewpoint or a support plane, then ``preprocess.prepare_cloud``;
+    the cloud carries the support plane in its centred frame and whether it is a single view.
+    The training's scene views (``training.scene_views``) go through this function too."""
+    scene = NO_SCENE
+    if request.viewpoint is not None or request.support_plane is not None:
+        points, normals, scene = prepare_scene(points, normals, request,
+                                               config.support_plane_threshold_m, seed,
+                                               config.max_points)
+        if config.view_completion == 'mirror':
+            points, normals, scene = complete_view(points, normals, scene,
+                                                   config.view_completion_margin_m)
+    cloud = prepare_cloud(points, normals, config.max_points, seed, dtype, device)
+    plane = None if scene.plane is None else shift_plane(scene.plane, cloud.centre)
+    return replace(cloud, support_plane=plane, single_view=scene.single_view), scene
+
+
 class GraspPipeline:
     """Object cloud + controls -> N refined grasps. See the module docstring."""
 
@@ -323,19 +343,10 @@ class GraspPipeline:
         if not isinstance(request, GraspRequest):
             raise ValueError(f'request must be a GraspRequest, got {type(request).__name__}')
         seed = request_seed(request)
-        scene = NO_SCENE
-        if request.viewpoint is not None or request.support_plane is not None:
-            points, normals, scene = prepare_scene(points, normals, request,
-                                                   self.config.support_plane_threshold_m, seed,
-                                                   self.config.max_points)
-            if self.config.view_completion == 'mirror':
-                points, normals, scene = complete_view(points, normals, scene,
-                                                       self.config.view_completion_margin_m)
-        cloud = prepare_cloud(points, normals, self.config.max_points, seed, self.hand.dtype,
-                              self.device)
+        cloud, scene = request_cloud(points, normals, request, self.config, seed, self.hand.dtype,
+                                     self.device)
         controls = draw_controls(request, seed, self.hand.dtype, self.device)
-        plane = None if scene.plane is None else shift_plane(scene.plane, cloud.centre)
-        cloud = replace(cloud, support_plane=plane, single_view=scene.single_view)
+        plane = cloud.support_plane
         gen = torch.Generator().manual_seed(seed)
         t_pre = time.perf_counter()
         notify(progress, 'sampling', 0.0)

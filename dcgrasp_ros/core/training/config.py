@@ -57,8 +57,12 @@ class TrainConfig:
     table_codes: bool = False          # encode the corpus objects that stand on a support plane
                                        # (corpus v3 object_plane) with a patch of it in their BPS
                                        # (geometry.plane.table_patch); their single views are left
-                                       # out; the checkpoint records it (bps 'table_patch_m') and
+                                       # out (unless scene_views); the checkpoint records it (bps 'table_patch_m') and
                                        # the pipeline then encodes a request's plane the same way
+    scene_views: str = ''              # a scene-views directory (training.scene_views): the single
+                                       # views as the pipeline preprocesses them replace the
+                                       # corpus' raw ones; with table_codes, table objects' views
+                                       # carry the patch and the checkpoint records it
     init_from: str = ''                # a checkpoint directory: start from its EMA weights and keep its
                                        # normalisation (a warm start; same model config, hand and BPS)
 

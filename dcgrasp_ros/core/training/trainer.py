@@ -173,6 +173,12 @@ class Trainer:
                 raise ValueError('TrainConfig.table_codes: the corpus has no object on a support '
                                  'plane (object_plane; build corpus v3, `dcgrasp corpus --preset v3`)')
             self.bps_params['table_patch'] = patch
+        if config.scene_views:
+            from dcgrasp_ros.core.training.scene_views import with_scene_views
+            patch = self.bps_params.get('table_patch')
+            self.corpus = with_scene_views(self.corpus, config.scene_views, patch)
+            if patch:
+                self.bps_params['table_patch'] = dict(patch, views=True)
         model_cfg = replace(config.model, p_drop_shape=config.p_drop_shape, p_drop_pose=config.p_drop_pose)
         init_meta = read_checkpoint_config(config.init_from) if config.init_from else None
         if init_meta is not None:      # a warm start keeps the checkpoint's rest-vertex subset
