@@ -581,14 +581,20 @@ class CorpusArrays:
         return self.object_bps[self.object_index[index]]
 
 
+def read_manifest(directory, field: str = 'directory',
+                  command: str = 'dcgrasp corpus --out DIR') -> dict:
+    """The manifest of a corpus (or scene-views) directory; ValueError naming ``field`` and
+    the ``command`` that builds it when there is none."""
+    mpath = Path(directory) / MANIFEST
+    if not mpath.is_file():
+        raise ValueError(f'{field}: {str(directory)!r} has no {MANIFEST}; build it with `{command}`')
+    return json.loads(mpath.read_text())
+
+
 def load_corpus(directory) -> CorpusArrays:
     """Load every finished shard of a corpus directory (format version checked)."""
     d = Path(directory)
-    mpath = d / MANIFEST
-    if not mpath.is_file():
-        raise ValueError(f'directory: {str(d)!r} has no {MANIFEST}; build it with '
-                         '`dcgrasp corpus --out DIR`')
-    man = json.loads(mpath.read_text())
+    man = read_manifest(d)
     if man.get('format_version') != CORPUS_FORMAT_VERSION:
         raise ValueError(f'format_version: corpus {str(d)!r} has version '
                          f'{man.get("format_version")!r}, this code reads '

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dcgrasp_ros.core.data.corpus import FAMILIES, MANIFEST, object_seed
+from dcgrasp_ros.core.data.corpus import FAMILIES, MANIFEST, object_seed, read_manifest
 from dcgrasp_ros.core.data.training_objects import sample_training_object
 from dcgrasp_ros.core.data.views import MIN_VIEW_POINTS, ViewConfig, render_scene_views
 from dcgrasp_ros.core.geometry.bps import BasisPointSet
@@ -94,7 +94,7 @@ def build_scene_views(corpus_dir, out_dir, *, view_config: ViewConfig | None = N
     from tqdm import tqdm
     corpus_dir, out_dir = Path(corpus_dir), Path(out_dir)
     view_config = view_config or ViewConfig()
-    man = json.loads((corpus_dir / MANIFEST).read_text())
+    man = read_manifest(corpus_dir, 'corpus')
     pipeline_config = pipeline_config or PipelineConfig(checkpoint='none')
     manifest = {'version': SCENE_VIEWS_VERSION, 'corpus_signature': man.get('signature'),
                 'num_views': int(view_config.num_views), 'face_on_views': int(view_config.face_on_views),
@@ -150,11 +150,7 @@ def load_scene_views(directory) -> tuple[dict, dict]:
     """``(manifest, arrays)`` of a complete scene-views directory, arrays keyed by the
     ``object_*`` names and concatenated over its shards."""
     d = Path(directory)
-    mpath = d / MANIFEST
-    if not mpath.is_file():
-        raise ValueError(f'scene_views: {str(d)!r} has no {MANIFEST}; build it with '
-                         '`dcgrasp corpus --out CORPUS --scene-views DIR`')
-    man = json.loads(mpath.read_text())
+    man = read_manifest(d, 'scene_views', 'dcgrasp corpus --out CORPUS --scene-views DIR')
     if not man.get('complete'):
         raise ValueError(f'scene_views: {str(d)!r} is not complete; run the same command again to resume')
     parts = [np.load(p) for p in sorted(d.glob('shard_*.npz')) if not p.name.endswith('.tmp.npz')]
