@@ -127,6 +127,9 @@ class CloudCache:
         self._log = logger
         self._lock = threading.Lock()
         self._latest: CloudState | None = None
+        self._latest_message: PointCloud2 | None = None
+        """The latest cloud's message, kept after its conversion for the duplicate check: a
+        reliable publisher's copy on the best-effort subscription may arrive after it."""
         self._arrived = 0
         self.seq = 0
         """Clouds received and converted so far (a cloud counts once its conversion ended)."""
@@ -183,23 +186,22 @@ class CloudCache:
                            num_received=int(msg.width) * int(msg.height), source=source,
                            message=msg)
         with self._lock:
-            self._latest = state
+            self._latest, self._latest_message = state, msg
         with self._wake:
             self._pending = state  # an older one not yet converted is skipped
             self._wake.notify()
         return state
 
-    @staticmethod
-    def _is_copy(latest: CloudState, msg: PointCloud2) -> bool:
-        """The other subscription's copy of ``latest``, or an older message of its frame."""
+    def _is_copy(self, latest: CloudState, msg: PointCloud2) -> bool:
+        """The other subscription's copy of ``latest`` (same header and bytes, converted or
+        not: an unstamped copy arriving after the conversion once counted as a new cloud), or
+        an older message of its frame."""
         stamp, old = _stamp_s(msg.header.stamp), _stamp_s(latest.stamp)
         if msg.header.frame_id == latest.frame_id and 0 < stamp < old:
             return True  # newest by header stamp wins
-        held = latest.message
-        if held is None:  # converted already: compare the header only
-            return (msg.header.frame_id, stamp, int(msg.width) * int(msg.height)) == \
-                (latest.frame_id, old, latest.num_received) and stamp > 0
-        return _same_message(held, msg)
+        with self._lock:
+            held = self._latest_message if self._latest is latest else None
+        return held is not None and _same_message(held, msg)
 
     def on_lost(self, info) -> None:
         """message_lost on the best-effort subscription: when a best-effort publisher is on

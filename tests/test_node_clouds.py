@@ -53,6 +53,20 @@ def test_million_point_reliable_cloud_is_received_once_and_used(grasp):
     assert res['timings']['cloud_age_s'] >= 0.0
 
 
+def test_an_unstamped_copy_arriving_after_the_conversion_is_still_a_copy(grasp):
+    """A reliable publisher's message reaches the best-effort subscription too; when that copy
+    comes after the conversion dropped the message (a loaded machine), an unstamped cloud was
+    taken for a new one, and a caller could read the copy before it was converted."""
+    node, _ = grasp
+    msg = conv.arrays_to_pointcloud2(sphere(500, seed=3), frame_id='late')     # stamp 0
+    state = node.clouds.receive(msg, 'reliable')
+    state.convert()
+    assert state.message is None and msg.header.stamp.sec == 0
+    assert node.clouds.receive(msg, 'best_effort') is None                   # the copy
+    other = conv.arrays_to_pointcloud2(sphere(500, seed=4), frame_id='late')
+    assert node.clouds.receive(other, 'best_effort') is not None             # new bytes: new cloud
+
+
 def test_callback_only_stores_the_message(grasp):
     node, _ = grasp
     msg = conv.arrays_to_pointcloud2(sphere(2000), frame_id='direct')
