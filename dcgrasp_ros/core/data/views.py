@@ -35,6 +35,7 @@ import numpy as np
 
 from dcgrasp_ros.core import geometry
 from dcgrasp_ros.core.geometry.camera import Intrinsics, orbit_pose, render_view
+from dcgrasp_ros.core.geometry.plane import plane_axes
 
 __all__ = ['ViewConfig', 'render_object_views', 'render_scene_views', 'encode_views',
            'object_view_codes']
@@ -93,9 +94,7 @@ def _plane_frame(plane: np.ndarray) -> np.ndarray:
     """Object -> world rotation whose last row is the plane's unit normal (world +z up)."""
     n = np.asarray(plane[:3], dtype=np.float64)
     n = n / np.linalg.norm(n)
-    u = np.cross(n, np.eye(3)[int(np.argmin(np.abs(n)))])
-    u /= np.linalg.norm(u)
-    return np.stack([u, np.cross(n, u), n])
+    return np.stack([*plane_axes(n), n])
 
 
 def _face_on_azimuth(world: np.ndarray, rng: np.random.Generator) -> float:

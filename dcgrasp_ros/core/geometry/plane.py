@@ -23,7 +23,8 @@ import torch
 from torch import Tensor
 
 __all__ = ['PlaneFit', 'normalise_plane', 'plane_height', 'detect_support_plane',
-           'forearm_axis', 'hand_forearm_clearance', 'MIN_PLANE_NORMAL', 'FOOTPRINT_CELL_M']
+           'forearm_axis', 'hand_forearm_clearance', 'plane_axes', 'MIN_PLANE_NORMAL',
+           'FOOTPRINT_CELL_M']
 
 MIN_PLANE_NORMAL = 1e-9
 """A plane whose normal (a, b, c) is shorter than this is refused."""
@@ -191,6 +192,16 @@ TABLE_PATCH_RADIUS_M = 0.15
 """Radius of :func:`table_patch`: the BPS basis radius (``geometry.bps.DEFAULT_RADIUS``)."""
 
 
+def plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit axes ``(u, v)`` spanning the plane of unit normal ``n (3,)``, a fixed function
+    of ``n``: ``u = n x e_k`` for the axis ``e_k`` least aligned with ``n``, ``v = n x u``
+    (so ``(u, v, n)`` is right-handed). The table patch's grid and the scene views' table frame
+    (``data.views``) both use them."""
+    u = np.cross(n, np.eye(3)[int(np.argmin(np.abs(n)))])
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)
+
+
 def table_patch(plane, radius_m: float = TABLE_PATCH_RADIUS_M,
                 spacing_m: float = TABLE_PATCH_SPACING_M) -> np.ndarray:
     """Points ``(P, 3)`` float32 on the plane ``[n, d]`` (unit ``n``): a square grid of pitch
@@ -205,10 +216,7 @@ def table_patch(plane, radius_m: float = TABLE_PATCH_RADIUS_M,
     checkpoint records both numbers (``bps_params['table_patch']``)."""
     p = np.asarray(plane, dtype=np.float64).reshape(4)
     n = p[:3] / max(float(np.linalg.norm(p[:3])), MIN_PLANE_NORMAL)
-    a = np.eye(3)[int(np.argmin(np.abs(n)))]
-    u = np.cross(n, a)
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
+    u, v = plane_axes(n)
     k = int(np.floor(float(radius_m) / float(spacing_m)))
     i, j = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing='ij')
     keep = (i * i + j * j) * float(spacing_m) ** 2 <= float(radius_m) ** 2
