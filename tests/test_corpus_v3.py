@@ -41,8 +41,11 @@ def test_v3_fields_stay_out_of_older_signatures():
     v3 = PRESETS['v3']
     assert v3.table_share == 0.5 and dict(v3.synthesis)['close_whole_fingers'] is True
     sigs = {n: corpus_mod._signature(PRESETS[n], 0, 'h', corpus_mod._synthesis_config(PRESETS[n]))
-            for n in ('default', 'v2', 'v3')}
-    assert len(set(sigs.values())) == 3
+            for n in ('default', 'v2', 'v3', 'v4')}
+    assert len(set(sigs.values())) == 4
+    v4 = PRESETS['v4']                    # v3's tables with v2's grasps: only the tables differ
+    assert v4.synthesis == PRESETS['v2'].synthesis and v4.table_share == v3.table_share
+    assert replace(v4, name='v2', table_share=0.0) == PRESETS['v2']
 
 
 def test_support_plane_puts_the_lowest_point_on_it():

@@ -16,8 +16,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser('corpus', help='Synthesise the training corpus on procedural '
                               'objects.', description=__doc__.splitlines()[0])
     p.add_argument('--out', default='data/corpus', help='corpus directory (default %(default)s)')
-    p.add_argument('--preset', default='default', choices=('smoke', 'default', 'v2', 'v3', 'large'),
-                   help='v1: default; v2: grasps that hold; v3: v2 plus table scenes and whole-finger closing (docs/corpus/README.md)')
+    p.add_argument('--preset', default='default', choices=('smoke', 'default', 'v2', 'v3', 'v4', 'large'),
+                   help='v1: default; v2: grasps that hold; v3: v2 plus table scenes and whole-finger closing; v4: the v2 grasps on the v3 tables (docs/corpus/README.md)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--workers', type=int, default=1, help='parallel processes')
     p.add_argument('--objects', type=int, default=None, help="override the preset's object count")

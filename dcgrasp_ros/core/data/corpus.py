@@ -131,6 +131,12 @@ PRESETS = {
     'v3': CorpusPreset('v3', num_objects=540, candidates_per_object=128, objects_per_shard=6,
                        iterations=100, batch_size=128, synthesis=V3_SYNTHESIS, sim_per_object=3,
                        sim_every=3, views_per_object=6, table_share=0.5),
+    # corpus v4 (issues 13/14): v3's table scenes with v2's grasps (V2_SYNTHESIS: finger-pad
+    # closing, w_close 10, v2's type mix). Every model trained on v3's whole-finger closing
+    # penetrated deeper and held worse than the v2 weights; v4 separates that from the tables.
+    'v4': CorpusPreset('v4', num_objects=540, candidates_per_object=128, objects_per_shard=6,
+                       iterations=100, batch_size=128, synthesis=V2_SYNTHESIS, sim_per_object=3,
+                       sim_every=3, views_per_object=6, table_share=0.5),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),
