@@ -55,11 +55,11 @@ def run(args) -> int:
         import numpy as np
 
         from dcgrasp_ros.core.data.corpus import load_corpus
-        from dcgrasp_ros.core.geometry.plane import TABLE_PATCH_RADIUS_M, TABLE_PATCH_SPACING_M
+        from dcgrasp_ros.core.geometry.plane import table_patch_params
         from dcgrasp_ros.core.training.scene_views import build_scene_views
         planes = load_corpus(out).object_plane
         on_table = planes is not None and bool(np.isfinite(planes).all(1).any())
-        patch = {'radius_m': TABLE_PATCH_RADIUS_M, 'spacing_m': TABLE_PATCH_SPACING_M} if on_table else None
+        patch = table_patch_params() if on_table else None
         t0 = time.time()
         build_scene_views(out, args.scene_views, table_patch=patch)
         print(f'scene views: {args.scene_views} ({time.time() - t0:.0f} s this run)')

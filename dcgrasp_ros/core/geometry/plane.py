@@ -192,6 +192,12 @@ TABLE_PATCH_RADIUS_M = 0.15
 """Radius of :func:`table_patch`: the BPS basis radius (``geometry.bps.DEFAULT_RADIUS``)."""
 
 
+def table_patch_params() -> dict:
+    """The default patch as a checkpoint and the scene views record it (``bps_params
+    ['table_patch']``): ``{'radius_m', 'spacing_m'}``, the :func:`table_patch` keywords."""
+    return {'radius_m': TABLE_PATCH_RADIUS_M, 'spacing_m': TABLE_PATCH_SPACING_M}
+
+
 def plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit axes ``(u, v)`` spanning the plane of unit normal ``n (3,)``, a fixed function
     of ``n``: ``u = n x e_k`` for the axis ``e_k`` least aligned with ``n``, ``v = n x u``

@@ -43,7 +43,7 @@ from dcgrasp_ros.core.training.arrays import (Normalization, ShardedBatches, Tra
                                               compute_normalization, corpus_bps_basis, corpus_bps_params,
                                               gather_batch, prepare_arrays, split_by_object, view_choice,
                                               with_table_codes)
-from dcgrasp_ros.core.geometry.plane import TABLE_PATCH_RADIUS_M, TABLE_PATCH_SPACING_M
+from dcgrasp_ros.core.geometry.plane import table_patch_params
 from dcgrasp_ros.core.training.config import TrainConfig
 
 __all__ = ['STATE_FILE', 'LOG_FILE', 'TrainResult', 'Trainer', 'train', 'diffusion_loss', 'validation_loss',
@@ -167,7 +167,7 @@ class Trainer:
         self.corpus = _load_corpus(corpus)
         self.bps_params = corpus_bps_params(self.corpus)
         if config.table_codes:
-            patch = {'radius_m': TABLE_PATCH_RADIUS_M, 'spacing_m': TABLE_PATCH_SPACING_M}
+            patch = table_patch_params()
             self.corpus, n_table = with_table_codes(self.corpus, patch)
             if not n_table:
                 raise ValueError('TrainConfig.table_codes: the corpus has no object on a support '
