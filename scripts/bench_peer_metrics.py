@@ -84,6 +84,9 @@ def main(argv=None) -> int:
     p.add_argument('--summary', default=None, help='small JSON of the results (docs/benchmark/...)')
     p.add_argument('--benchmarks-md', default=None, help='BENCHMARKS.md: rewrite its region "peers"')
     p.add_argument('--report-only', default=None, metavar='JSON', help='only regenerate from this JSON')
+    p.add_argument('--seed', type=int, default=0,
+                   help='the benchmark seed (controls, clouds and request seeds; 0 = the recorded runs): '
+                        'a second seed shows how much of a difference between two checkpoints is sampling')
     p.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
                    help='a PipelineConfig field for this run, e.g. candidate_pool_scope=all, or '
                         'refinement.FIELD=VALUE (repeatable; numbers and true/false are parsed, the rest is text)')
@@ -96,7 +99,7 @@ def main(argv=None) -> int:
         sets = parse_pipeline_overrides(args.set)
     except ValueError as e:
         raise SystemExit(f'bench_peer_metrics: {e}')
-    cfg = replace(cfg, pipeline_overrides=tuple(cfg.pipeline_overrides) + sets)
+    cfg = replace(cfg, pipeline_overrides=tuple(cfg.pipeline_overrides) + sets, seed=args.seed)
     runner = BenchmarkRunner(cfg, checkpoint=args.checkpoint,
                              baseline_checkpoint=args.baseline_checkpoint, out_dir=args.out,
                              progress=False,
