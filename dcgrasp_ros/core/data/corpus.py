@@ -104,6 +104,12 @@ V3_SYNTHESIS = tuple((k, v) for k, v in V2_SYNTHESIS if k not in ('type_probs', 
 )
 
 
+PRESET_V2 = CorpusPreset('v2', num_objects=540, candidates_per_object=128, objects_per_shard=6,
+                         iterations=100, batch_size=128, synthesis=V2_SYNTHESIS, sim_per_object=3,
+                         sim_every=3, views_per_object=6)
+"""Corpus v2; v3 and v4 are this preset with the fields their ``replace`` names changed."""
+
+
 PRESETS = {
     # tests: two objects, one small batch each, a handful of accepted grasps, seconds
     'smoke': CorpusPreset('smoke', num_objects=2, candidates_per_object=12, objects_per_shard=1,
@@ -122,21 +128,15 @@ PRESETS = {
     # 25-55 deg elevation, 1 face-on) for partial-view training. A 24-object pilot took 236 s
     # on 2 workers of the shared CPU (37 % accepted, 4 sims per object, no views): ~20 s per
     # object and worker, so 540 objects are sized for ~75-80 min.
-    'v2': CorpusPreset('v2', num_objects=540, candidates_per_object=128, objects_per_shard=6,
-                       iterations=100, batch_size=128, synthesis=V2_SYNTHESIS, sim_per_object=3,
-                       sim_every=3, views_per_object=6),
+    'v2': PRESET_V2,
     # corpus v3 (issues 13/14): v2 plus half of the objects standing on a table (E_table, the
     # below-table filter, no directions from under it; the plane stored per object) and the
     # contact-richer settings of V3_SYNTHESIS
-    'v3': CorpusPreset('v3', num_objects=540, candidates_per_object=128, objects_per_shard=6,
-                       iterations=100, batch_size=128, synthesis=V3_SYNTHESIS, sim_per_object=3,
-                       sim_every=3, views_per_object=6, table_share=0.5),
+    'v3': replace(PRESET_V2, name='v3', synthesis=V3_SYNTHESIS, table_share=0.5),
     # corpus v4 (issues 13/14): v3's table scenes with v2's grasps (V2_SYNTHESIS: finger-pad
-    # closing, w_close 10, v2's type mix). Every model trained on v3's whole-finger closing
-    # penetrated deeper and held worse than the v2 weights; v4 separates that from the tables.
-    'v4': CorpusPreset('v4', num_objects=540, candidates_per_object=128, objects_per_shard=6,
-                       iterations=100, batch_size=128, synthesis=V2_SYNTHESIS, sim_per_object=3,
-                       sim_every=3, views_per_object=6, table_share=0.5),
+    # closing, w_close 10, v2's type mix), to separate the tables from whole-finger closing;
+    # a model fine-tuned on it did no better than on v3 (BENCHMARKS.md, "Corpus v3 and table codes")
+    'v4': replace(PRESET_V2, name='v4', table_share=0.5),
     # a bigger machine
     'large': CorpusPreset('large', num_objects=3000, candidates_per_object=128,
                           objects_per_shard=20, iterations=200, batch_size=128),
