@@ -14,6 +14,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from dcgrasp_ros import conversions as conv  # noqa: E402
@@ -59,9 +60,17 @@ def test_signal_answers_in_flight_and_queued_requests_then_exits_0(processes, na
         wait_for_cloud(peer, sphere_cloud(), name)
         peer.clear()
         ids = ['inflight'] + [f'queued-{i}' for i in range(QUEUED)]
+        status = []  # this node's /diagnostics values (1 Hz), newest last
+        ros.tester.create_subscription(
+            DiagnosticArray, '/diagnostics',
+            lambda m: status.extend({kv.key: kv.value for kv in s.values} for s in m.status
+                                    if s.name.startswith(f'/{name}_test/')), 10)
         peer.req_pub.publish(String(data=json.dumps(
             {'request_id': 'inflight', 'num_samples': 64, 'seed': 1})))
-        ros.spin_for(0.5)  # the 64-sample request is being computed (about 3 s here)
+        # wait until the worker has taken the 64-sample request (about 3 s of compute) off the
+        # queue, so the queue has room for all QUEUED requests even on a loaded machine
+        assert ros.spin_until(lambda: status and status[-1]['in_flight'] == '1'
+                              and status[-1]['queue_depth'] == '0', 20.0), status[-1:]
         for rid in ids[1:]:
             peer.req_pub.publish(String(data=json.dumps(
                 {'request_id': rid, 'num_samples': 8, 'seed': 2})))
