@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from dcgrasp_ros.core.data.grasp_types import GRASP_TYPES
+from dcgrasp_ros.core.evaluation.plan import ControlSampling
 from dcgrasp_ros.core.hand.model import load_hand_model
 from dcgrasp_ros.core.metrics.grasp import diversity_mm
 
@@ -55,11 +56,12 @@ def main(argv=None) -> int:
     hand = load_hand_model('builtin')
     rng = np.random.default_rng(args.seed)
     divs = {'own': [], 'two': [], 'zero': []}
-    vcon, types = [], []
+    vcon, types, root = [], [], []
     for path in paths:
         d = np.load(path)
         vcon.append(d['quality_vcon_pct'])
         types.append(d['grasp_type'])
+        root.append(d['root_distance'])
         for o in np.unique(d['object_index']):
             idx = np.nonzero(d['object_index'] == o)[0]
             if len(idx) < args.cell_grasps:
@@ -67,7 +69,12 @@ def main(argv=None) -> int:
             rows = rng.choice(idx, args.cell_grasps, replace=False)
             for key, shapes in (('own', 0), ('two', 2), ('zero', -1)):
                 divs[key].append(cell_div(hand, d, rows, shapes))
-    vcon, types = np.concatenate(vcon), np.concatenate(types)
+    vcon, types, root = np.concatenate(vcon), np.concatenate(types), np.concatenate(root)
+    controls = ControlSampling()
+    w = np.exp(-0.5 * ((root - controls.root_distance_mean_m) / controls.root_distance_std_m) ** 2)
+    w[(root < controls.root_distance_min_m) | (root > controls.root_distance_max_m)] = 0.0
+    by_r = {f'{lo * 100:.0f}-{lo * 100 + 1:.0f} cm': {'grasps': int(m.sum()), 'vcon_pct': float(vcon[m].mean())}
+            for lo in np.arange(0.03, 0.13, 0.01) for m in [(root >= lo) & (root < lo + 0.01)] if m.any()}
     by_type = {GRASP_TYPES[int(k)] if int(k) < len(GRASP_TYPES) else str(int(k)):
                {'grasps': int((types == k).sum()), 'vcon_pct': float(vcon[types == k].mean())}
                for k in np.unique(types)}
@@ -77,7 +84,8 @@ def main(argv=None) -> int:
                  for key, v in divs.items()},
               'vcon_pct': {'mean': float(vcon.mean()), 'median': float(np.median(vcon)),
                            'p90': float(np.percentile(vcon, 90)), 'grasps': int(vcon.size)},
-              'vcon_by_type': by_type}
+              'vcon_by_type': by_type, 'vcon_by_root_distance': by_r,
+              'vcon_benchmark_r_pct': float((w * vcon).sum() / w.sum())}
     print(json.dumps(result, indent=1))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
