@@ -59,6 +59,23 @@ def test_centre_depth_of_a_cylinder_and_a_flat_face():
     assert abs(centre_depth(flat, face, flat.mirror_normal) - (-0.02)) < 0.002
 
 
+def test_centre_depth_weights_slices_by_their_points_whatever_their_order():
+    """The median over the slices counts each slice by its number of points: a cylinder's
+    lower two thirds (axis at x = 0) outweigh a narrower upper third whose axis is 2 cm nearer
+    the sensor, in whatever order the cloud lists its points (a depth camera's rows)."""
+    rng = np.random.default_rng(1)
+
+    def half_cylinder(n, radius, axis_x, z_lo, z_hi):
+        a = rng.uniform(-0.45 * np.pi, 0.45 * np.pi, n)
+        return np.stack([axis_x + radius * np.cos(a), radius * np.sin(a), rng.uniform(z_lo, z_hi, n)], 1)
+
+    cloud = np.concatenate([half_cylinder(2000, 0.03, 0.0, -0.05, 0.0),
+                            half_cylinder(1000, 0.015, 0.02, 0.0, 0.025)])
+    for pts in (cloud, cloud[::-1], cloud[rng.permutation(len(cloud))]):
+        rays = ViewRays(pts, VIEW, support_plane=[0.0, 0.0, 1.0, 0.06])
+        assert abs(rays.mirror_offset - 0.0) < 0.004, rays.mirror_offset
+
+
 def test_table_ends_the_rays():
     """With a support plane, no ray is plausibly inside the object below the table; without
     it, rays near the bottom go on to the mirrored back."""

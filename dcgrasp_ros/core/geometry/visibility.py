@@ -289,7 +289,7 @@ def centre_depth(rays: ViewRays, pts: np.ndarray, m: np.ndarray) -> float:
         curved = float(ys.max() - ys.min()) > 0.2 * half            # no flat strip
         arc = curved and rad2 > 0 and np.sqrt(rad2) < 1.5 * half + 0.005 and cy > float(ys.min())
         centres.append(cy if arc else float(ys.max()))
-        weights.append(float(sel.sum()))
+        weights.append(float(sel.size))
     if not centres:
         return float(np.percentile(y, 90))
     order = np.argsort(centres)
