@@ -139,7 +139,8 @@ dcgrasp:
     # --- Nested configs (e.g. core.refinement.RefinementConfig, paper Sec. 3.3)
     refinement:
       # Maximum optimiser steps per call (the batch stops early once every candidate has
-      # converged). Accepted: integer in [0, 100000] steps.
+      # converged); a single view uses ``single_view_iterations``. Accepted: integer in [0,
+      # 100000] steps.
       iterations: 30
       # Step size of the global orientation ``pose[:, 0]`` (rad per step, norm of the step).
       # Accepted: number > 0.0 rad.
@@ -159,8 +160,8 @@ dcgrasp:
       w_ge: 1.0
       # Weight of L_root (m^2); 3 since the contact attraction (``w_contact``) pulls the hand
       # towards the surface, 6 since the tighter ``tau_col`` pushes it further out (issue 14:
-      # r-Dist 5.4 -> 4.2 mm on the peers protocol; BENCHMARKS.md, "Shipped weights v2").
-      # Accepted: number >= 0.0.
+      # r-Dist 5.4 -> 4.2 mm on the peers protocol; BENCHMARKS.md, "Shipped weights v2"); a
+      # single view uses ``single_view_w_root``. Accepted: number >= 0.0.
       w_root: 6.0
       # Weight of L_reg (rad^2). Accepted: number >= 0.0.
       w_reg: 0.001
@@ -270,6 +271,15 @@ dcgrasp:
       # A result is ``failed`` when its max penetration exceeds tau_col + this margin.
       # Accepted: number >= 0.0 m.
       fail_margin_m: 0.001
+      # ``iterations`` of a single view (a request with a viewpoint whose cloud came without
+      # normals; ``pipeline.scene.scene_view``): its candidates start further from the
+      # requested root distance and the observed and completed surface pushes the hand out, so
+      # it gets more steps and a stiffer root term (issue 13: single-view r-Dist 15.3 -> 11.4
+      # mm, Pen 5 mm 11.5 -> 11.6 %, 10-34 % more time per single-view request; BENCHMARKS.md,
+      # "Single view: where r-Dist is lost"). Accepted: integer in [0, 100000] steps.
+      single_view_iterations: 60
+      # ``w_root`` of a single view (see ``single_view_iterations``). Accepted: number >= 0.0.
+      single_view_w_root: 10.0
       # Torch intra-op threads while refining on CPU (restored afterwards); 0 = leave torch's
       # setting. The loop's tensors are tiny, so extra threads only add synchronisation, which
       # on busy cores costs several times the work itself. Accepted: integer in [0, 256].

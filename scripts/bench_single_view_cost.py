@@ -1,7 +1,9 @@
 """What the single-view completion and the candidate pool cost (issue 13), in one run.
 
-Three warm pipelines alternate over ``--rounds`` rounds in one process: no completion and pool 1
-(before), the completion alone, and the defaults (completion + pool 2). Each round sends each
+Four warm pipelines alternate over ``--rounds`` rounds in one process: no completion and pool 1
+(before), the completion alone, the defaults with a single view refined like a complete cloud
+(``single_view_iterations`` 30, ``single_view_w_root`` 6: before 2026-12-17), and the defaults
+(completion + pool 2; requests with a table draw ``candidate_pool_table`` in all four). Each round sends each
 of them a single-view request with a table, built by the single-view protocol itself
 (``evaluation.single_view``: the evaluation can standing on the table, rendered by the virtual
 depth camera at 40 deg, sigma 1.5 mm; its camera-side request, 8 grasps) and, as the control, a
@@ -21,6 +23,9 @@ import numpy as np
 
 VARIANTS = {'before (no completion, pool 1)': dict(view_completion='none', candidate_pool=1),
             'completion only': dict(view_completion='mirror', candidate_pool=1),
+            'completion + pool 2, single view refined as a complete cloud (30 steps, w_root 6)':
+                dict(view_completion='mirror', candidate_pool=2,
+                     refinement=dict(single_view_iterations=30, single_view_w_root=6.0)),
             'completion + pool 2 (default)': dict(view_completion='mirror', candidate_pool=2)}
 
 
@@ -45,7 +50,9 @@ def main(argv=None) -> dict:
     from dcgrasp_ros.core.pipeline.config import GraspRequest, PipelineConfig
     from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspPipeline
     (view, view_request), mug = can_view(), eval_cloud('mug', 1.0, 2048, 0)
-    pipes = {k: GraspPipeline(PipelineConfig(**v)) for k, v in VARIANTS.items()}
+    from dcgrasp_ros.core.refinement.config import RefinementConfig
+    pipes = {k: GraspPipeline(PipelineConfig(**{**v, 'refinement': RefinementConfig(**v.get('refinement', {}))}))
+             for k, v in VARIANTS.items()}
     single = {k: [] for k in VARIANTS}
     control = {k: [] for k in VARIANTS}
     for rnd in range(args.rounds):

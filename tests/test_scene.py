@@ -135,3 +135,32 @@ def test_completion_keeps_the_root_distance_of_a_camera_side_grasp():
     assert error['mirror'] < 0.025 and error['none'] > 0.035 and error['mirror'] < 0.6 * error['none'], error
     with pytest.raises(ValueError, match='view_completion'):
         PipelineConfig(view_completion='convex_hull')
+
+
+def test_a_single_view_is_refined_with_its_own_steps_and_root_weight(monkeypatch):
+    """A request with a viewpoint is refined with ``single_view_iterations`` and
+    ``single_view_w_root`` (issue 13: its wrists ended too far from the object); a complete
+    cloud, and a warm-up's short run, keep ``iterations`` and ``w_root``."""
+    from dcgrasp_ros.core.pipeline import grasp_pipeline
+    from dcgrasp_ros.core.pipeline.config import PipelineConfig
+    from dcgrasp_ros.core.refinement.config import RefinementConfig
+    seen = []
+    real = grasp_pipeline.refine
+
+    def spy(*args, config, **kwargs):
+        seen.append((config.iterations, config.w_root, kwargs.get('viewpoint') is not None))
+        return real(*args, config=config, **kwargs)
+
+    monkeypatch.setattr(grasp_pipeline, 'refine', spy)
+    rcfg = RefinementConfig(iterations=3, w_root=6.0, single_view_iterations=5, single_view_w_root=12.0,
+                            min_iterations=0)
+    assert rcfg.for_single_view().iterations == 5 and rcfg.for_single_view().w_root == 12.0
+    pipe = grasp_pipeline.GraspPipeline(PipelineConfig(refinement=rcfg, candidate_pool=1, candidate_pool_table=1))
+    camera = np.array([0.0, 0.0, 0.2])
+    obs, full = front_of_a_can(np.random.default_rng(0), camera=camera)
+    req = dict(direction=(1.0, 0.0, -0.3), root_distance=0.05, num_samples=2, seed=1)
+    pipe.generate(obs, None, GraspRequest(viewpoint=camera, **req))
+    pipe.generate(full[:3000], None, GraspRequest(**req))
+    pipe.generate(obs, None, GraspRequest(viewpoint=camera, **req), _refine_iterations=2)
+    # (the first request is preceded by the pipeline's own warm-up, a short run)
+    assert seen[-3:] == [(5, 12.0, True), (3, 6.0, False), (2, 6.0, True)], seen

@@ -78,10 +78,13 @@ def make_pipeline_config(checkpoint: Optional[str | os.PathLike], device: str, b
     ref = override_dataclass(cfg.refinement, [(k[len(REFINEMENT_PREFIX):], v) for k, v in overrides
                                               if k.startswith(REFINEMENT_PREFIX)], 'RefinementConfig', notes)
     if bench.refinement_iterations is not None:
-        ref = override_dataclass(ref, [('iterations', bench.refinement_iterations)], 'RefinementConfig', notes)
+        ref = override_dataclass(ref, [('iterations', bench.refinement_iterations),
+                                       ('single_view_iterations', bench.refinement_iterations)],
+                                 'RefinementConfig', notes)
     if baseline:
         # the Baseline row is the pose-only model's candidates: refinement would be wasted time
-        ref = override_dataclass(ref, [('iterations', 0), ('min_iterations', 0)], 'RefinementConfig', notes)
+        ref = override_dataclass(ref, [('iterations', 0), ('single_view_iterations', 0), ('min_iterations', 0)],
+                                 'RefinementConfig', notes)
     if variant is not None:
         ref = override_dataclass(ref, variant.refinement, 'RefinementConfig', notes)
         cfg = override_dataclass(cfg, variant.pipeline, 'PipelineConfig', notes)

@@ -361,6 +361,8 @@ class GraspPipeline:
                                  contact_target_m=rcfg.contact_target_m)
         t_samp = time.perf_counter()
         view = scene_view(scene, cloud.points, cloud.centre, plane)       # None: complete cloud
+        if view is not None and refine_iterations is None:
+            rcfg = rcfg.for_single_view()
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
                      controls.root_distance, cloud.points, cloud.normals, config=rcfg,
                      generator=gen, points_fps_ordered=cloud.fps_ordered, progress=progress,

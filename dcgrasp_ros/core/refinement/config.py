@@ -25,7 +25,7 @@ class RefinementConfig:
 
     iterations: int = setting(30, low=0, high=100000, unit='steps', description="""
         Maximum optimiser steps per call (the batch stops early once every candidate has
-        converged).""")
+        converged); a single view uses ``single_view_iterations``.""")
     lr: float = setting(2e-2, low=0.0, open_low=True, unit='rad', description="""
         Step size of the global orientation ``pose[:, 0]`` (rad per step, norm of the step).""")
     translation_lr: float = setting(2e-3, low=0.0, open_low=True, unit='m', description="""
@@ -42,7 +42,8 @@ class RefinementConfig:
     w_root: float = setting(6.0, low=0.0, description="""
         Weight of L_root (m^2); 3 since the contact attraction (``w_contact``) pulls the hand
         towards the surface, 6 since the tighter ``tau_col`` pushes it further out (issue 14:
-        r-Dist 5.4 -> 4.2 mm on the peers protocol; BENCHMARKS.md, "Shipped weights v2").""")
+        r-Dist 5.4 -> 4.2 mm on the peers protocol; BENCHMARKS.md, "Shipped weights v2"); a
+        single view uses ``single_view_w_root``.""")
     w_reg: float = setting(1e-3, low=0.0, description='Weight of L_reg (rad^2).')
     w_col: float = setting(20.0, low=0.0, description="""
         Weight of L_col (sum of squared excess depths, m^2).""")
@@ -136,6 +137,15 @@ class RefinementConfig:
         Most vertices the polish adds (the deepest of the union over those candidates).""")
     fail_margin_m: float = setting(1e-3, low=0.0, unit='m', description="""
         A result is ``failed`` when its max penetration exceeds tau_col + this margin.""")
+    single_view_iterations: int = setting(60, low=0, high=100000, unit='steps', description="""
+        ``iterations`` of a single view (a request with a viewpoint whose cloud came without
+        normals; ``pipeline.scene.scene_view``):
+        its candidates start further from the requested root distance and the observed and
+        completed surface pushes the hand out, so it gets more steps and a stiffer root term
+        (issue 13: single-view r-Dist 15.3 -> 11.4 mm, Pen 5 mm 11.5 -> 11.6 %, 10-34 % more
+        time per single-view request; BENCHMARKS.md, "Single view: where r-Dist is lost").""")
+    single_view_w_root: float = setting(10.0, low=0.0, description="""
+        ``w_root`` of a single view (see ``single_view_iterations``).""")
     cpu_threads: int = setting(1, low=0, high=256, description="""
         Torch intra-op threads while refining on CPU (restored afterwards); 0 = leave torch's
         setting. The loop's tensors are tiny, so extra threads only add synchronisation, which on
@@ -147,3 +157,8 @@ class RefinementConfig:
     def replace(self, **changes) -> 'RefinementConfig':
         """A copy with some fields changed (validated)."""
         return replace_settings(self, **changes)
+
+    def for_single_view(self) -> 'RefinementConfig':
+        """The settings of a single-view request: ``iterations`` and ``w_root`` replaced by
+        ``single_view_iterations`` and ``single_view_w_root``."""
+        return self.replace(iterations=self.single_view_iterations, w_root=self.single_view_w_root)
