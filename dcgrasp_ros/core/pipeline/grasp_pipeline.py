@@ -348,9 +348,10 @@ class GraspPipeline:
         controls = draw_controls(request, seed, self.hand.dtype, self.device)
         plane = cloud.support_plane
         gen = torch.Generator().manual_seed(seed)
+        view = scene_view(scene, cloud.points, cloud.centre, plane)       # None: complete cloud
         t_pre = time.perf_counter()
         notify(progress, 'sampling', 0.0)
-        rcfg = self._refinement_config(refine_iterations)
+        rcfg = self._refinement_config(refine_iterations, single_view=view is not None)
         cand = pooled_candidates(self.source, self.hand, cloud, controls, gen,
                                  self.config.candidate_pool if plane is None
                                  else self.config.candidate_pool_table,
@@ -360,9 +361,6 @@ class GraspPipeline:
                                  rank=self.config.candidate_pool_rank,
                                  contact_target_m=rcfg.contact_target_m)
         t_samp = time.perf_counter()
-        view = scene_view(scene, cloud.points, cloud.centre, plane)       # None: complete cloud
-        if view is not None and refine_iterations is None:
-            rcfg = rcfg.for_single_view()
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
                      controls.root_distance, cloud.points, cloud.normals, config=rcfg,
                      generator=gen, points_fps_ordered=cloud.fps_ordered, progress=progress,
@@ -430,12 +428,13 @@ class GraspPipeline:
         result.table_clearance = _np32(clearance)
         result.warnings = warnings
 
-    def _refinement_config(self, iterations: int | None) -> RefinementConfig:
-        """The config's refinement settings, or a short run of ``iterations`` (warm-up)."""
+    def _refinement_config(self, iterations: int | None, single_view: bool = False) -> RefinementConfig:
+        """The config's refinement settings (a single view's: ``for_single_view``), or a short
+        run of ``iterations`` (warm-up)."""
         rcfg = self.config.refinement
-        if iterations is None:
-            return rcfg
-        return rcfg.replace(iterations=iterations, min_iterations=0)
+        if iterations is not None:
+            return rcfg.replace(iterations=iterations, min_iterations=0)
+        return rcfg.for_single_view() if single_view else rcfg
 
     def _metrics(self, cand: Candidates, res: RefinementResult, controls: Controls,
                  cloud: ObjectCloud, view=None) -> tuple[HandOutput, HandOutput, list[GraspQuality]]:
