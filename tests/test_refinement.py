@@ -11,13 +11,14 @@ import pytest
 import torch
 
 from dcgrasp_ros.core import geometry
+from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix
 from dcgrasp_ros.core.hand.model import palm_normal
 from dcgrasp_ros.core.hand.placement import place_hand
 from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.refinement import (LOSS_NAMES, GraspEnergy, RefinementConfig,
                                          collision_vertex_ids, penetration_depth, refine,
                                          robust_signed_distance)
-from dcgrasp_ros.core.refinement.depenetrate import _tilt_forearm_up, lift_above_plane, plane_clearance
+from dcgrasp_ros.core.refinement.depenetrate import _tilt_forearm_up, curled, lift_above_plane, plane_clearance
 from dcgrasp_ros.core.refinement.energy import vertex_depths
 from dcgrasp_ros.core.refinement.neighbours import NearestNeighbours
 
@@ -467,6 +468,69 @@ def test_starts_below_the_table_are_lifted_or_tilted_up(hand, sphere, good):
                  support_plane=plane)
     assert float(plane_clearance(energy, res.translation, res.pose)[2]) < 0.005
     assert float(res.max_penetration_m[2]) <= float(off.max_penetration_m[2]) + 1e-4
+
+
+def test_curled_raises_every_finger_flexion_within_the_limits(hand):
+    p = hand.named_pose('relaxed', 2).clone()
+    p[:, 0] = torch.tensor([0.3, -0.2, 0.1])
+    c = curled(hand, p, 0.5)
+    a0, a1 = hand.to_anatomical(p), hand.to_anatomical(c)
+    lim = hand.joint_limits
+    assert torch.equal(c[:, 0], p[:, 0])                                # global orientation kept
+    assert torch.allclose(a1[:, 1:, 0], torch.minimum(a0[:, 1:, 0] + 0.5, lim[1:, 0, 1][None]),
+                          atol=1e-5)
+    assert torch.allclose(a1[:, 1:, 1:], a0[:, 1:, 1:], atol=1e-5)      # abduction, twist kept
+    assert float(hand.joint_limit_violation(curled(hand, p, 1.5)).max()) < 1e-10
+
+
+def pointing_down(hand, height):
+    """A flat hand whose forearm axis (wrist -> middle knuckle) points straight down, wrist at
+    ``(0, 0, height)``: (translation (1, 3), pose (1, 16, 3))."""
+    beta = torch.zeros(1, 10)
+    j = hand.rest_joints(beta)[0]                                       # (16, 3)
+    a = (j[4] - j[0]) / (j[4] - j[0]).norm()
+    b = torch.tensor([0.0, 0.0, -1.0], dtype=a.dtype)
+    axis = torch.linalg.cross(a, b)
+    angle = torch.atan2(axis.norm(), a @ b)
+    pose = hand.named_pose('flat', 1).clone()
+    pose[0, 0] = axis / axis.norm() * angle
+    R = axis_angle_to_matrix(pose[:, 0])[0]
+    t = torch.tensor([0.0, 0.0, height], dtype=a.dtype) - R @ j[0]
+    return t[None], pose
+
+
+def test_a_hand_reaching_below_the_table_curls_its_fingers_instead_of_lifting_its_wrist(hand):
+    """A flat hand pointing down with its fingertips 3 cm through the table and its wrist at
+    the requested root distance from a low slab beside it: lifted rigidly, the wrist leaves
+    the request by the whole depth; with ``plane_curl_rad`` the curled trial clears the table
+    with the wrist lower and a lower L_opt (the single view's root weight; the curl pays
+    L_reg, so a shallow reach is still lifted)."""
+    beta = torch.zeros(1, 10)
+    t, p = pointing_down(hand, 0.0)
+    with torch.no_grad():
+        low = float(hand(t, p, beta).vertices[0, :, 2].min())
+    t = t + torch.tensor([0.0, 0.0, -low - 0.03])                        # tips 3 cm below z = 0
+    g = np.mgrid[0.10:0.16:0.005, -0.03:0.03:0.005].reshape(2, -1).T     # a slab beside the hand
+    pts = torch.tensor(np.c_[g, np.full(len(g), 0.01)], dtype=torch.float32)
+    nrm = torch.tensor([[0.0, 0.0, 1.0]]).expand_as(pts).contiguous()
+    plane = torch.tensor([0.0, 0.0, 1.0, 0.0])
+    with torch.no_grad():
+        root = hand(t, p, beta).joints[:, 0]
+    rd = torch.cdist(root, pts).amin(1)
+    prof = torch.full((1, hand.num_profile_vertices), FAR)
+    wrist = {}
+    for curl in (0.0, 1.2):
+        cfg = RefinementConfig(plane_curl_rad=curl).for_single_view()
+        ids = torch.cat([hand.profile_vertex_ids, collision_vertex_ids(hand, cfg.num_collision_vertices)])
+        energy = GraspEnergy(hand, beta, prof, rd, p, pts, nrm, cfg, ids, plane)
+        total0 = energy(t, p, refresh=True, terms=False)
+        assert float(plane_clearance(energy, t, p)[0]) > 0.029
+        t2, p2, total2 = lift_above_plane(energy, t, p, total0)
+        assert float(plane_clearance(energy, t2, p2)[0]) < 1e-6 and float(total2[0]) < float(total0[0])
+        with torch.no_grad():
+            wrist[curl] = (float(hand(t2, p2, beta).joints[0, 0, 2]), float(total2[0]))
+    assert wrist[1.2][0] < wrist[0.0][0] - 0.005, wrist                # at least 5 mm less lift
+    assert wrist[1.2][1] < wrist[0.0][1], wrist
 
 
 def test_tilt_keeps_the_contacts_and_levels_the_forearm(hand, sphere, good):

@@ -128,6 +128,14 @@ class RefinementConfig:
         below the plane are tried lifted along its normal, and rotated about their intended
         contacts (forearm at most horizontal) and lifted, when that lowers L_opt (see
         ``depenetrate``).""")
+    plane_curl_rad: float = setting(1.2, low=0.0, high=1.5, unit='rad', description="""
+        With ``plane_lift``: the starts below the plane are also tried with every finger's
+        flexion raised by half and all of this (within the limits), then lifted, so that a
+        hand reaching down past a low object curls its fingers instead of lifting its wrist
+        away from the requested root distance; 0: off (issue 13: on the single-view
+        protocol's sweep, r-Dist 11.4 -> 10.0 mm on single views and 10.2 -> 7.9 mm on the
+        full surface with the table, `top` requests 17.4 -> 13.7 mm; BENCHMARKS.md, "Curled
+        fingers instead of a lifted wrist").""")
     polish_iterations: int = setting(10, low=0, high=1000, unit='steps', description="""
         After the loop, candidates whose full hand is still deeper than ``tau_col +
         fail_margin_m`` in the object get this many more steps with the hand vertices that

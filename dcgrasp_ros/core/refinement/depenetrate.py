@@ -14,7 +14,11 @@ push-out): a candidate whose hand or forearm capsule reaches below the plane is 
 along the plane normal until the hand and the capsule clear it and (b) first rotated rigidly
 about its intended contacts (the profile vertices with ``D_hat < contact_target_m``; all of
 them when none) so that the forearm axis no longer points down into the table (at most
-horizontal), then lifted; the trial with the lowest L_opt is kept if it is lower than the
+horizontal), then lifted, and (c) with the fingers curled (every finger joint's flexion raised
+by half and all of ``plane_curl_rad``, within the anatomical limits; the wrist kept), then lifted
+by what still reaches below: a hand reaching down past a low object (a phone or a ring lying
+on the table) otherwise kept its fingers straight and had its wrist lifted 2-4 cm past the
+requested root distance. The trial with the lowest L_opt is kept if it is lower than the
 start's. Left to ``L_table`` alone, such a start was squeezed into the object (issue 13: with
 the table, full-surface Pen 1 cm 12.5 % against 1 % without it).
 """
@@ -31,7 +35,7 @@ from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance
 from dcgrasp_ros.core.hand.model import palm_normal
 from dcgrasp_ros.core.refinement.energy import GraspEnergy
 
-__all__ = ['push_out', 'lift_above_plane', 'plane_clearance']
+__all__ = ['push_out', 'lift_above_plane', 'plane_clearance', 'curled']
 
 _LIFT_MARGIN_M = 1e-3
 """Clearance above the plane a lift aims at (beyond the capsule radius for the forearm)."""
@@ -117,7 +121,10 @@ def lift_above_plane(energy: GraspEnergy, translation: Tensor, pose: Tensor,
         t_rot, p_rot[:, 0] = _tilt_forearm_up(energy, rows, t_r, p_r)
         n = energy.plane[:3]
         trials_t, trials_p = [], []
-        for t, p in ((t_r, p_r), (t_rot, p_rot)):
+        starts = [(t_r, p_r), (t_rot, p_rot)]
+        for amount in _curl_amounts(energy.cfg):
+            starts.append((t_r, curled(energy.hand, p_r, amount)))
+        for t, p in starts:
             lift = plane_clearance(energy.repeated(1, rows), t, p)
             lift = torch.where(lift > 0, lift + _LIFT_MARGIN_M, lift)
             trials_t.append(t + lift[:, None] * n)
@@ -138,6 +145,25 @@ def lift_above_plane(energy: GraspEnergy, translation: Tensor, pose: Tensor,
         out_p[rows] = torch.where(accept[:, None, None], pick_p, p_r)
         out_l[rows] = torch.where(accept, best, total0[rows])
         return out_t, out_p, out_l
+
+
+def _curl_amounts(cfg) -> tuple[float, ...]:
+    """The finger-curl trials of :func:`lift_above_plane` (rad): half and all of
+    ``plane_curl_rad``, none when it is 0."""
+    c = float(cfg.plane_curl_rad)
+    return () if c <= 0 else (0.5 * c, c)
+
+
+def curled(hand, p: Tensor, amount: float) -> Tensor:
+    """``p (R, 16, 3)`` with the flexion of every finger joint (thumb included) raised by
+    ``amount`` rad, clamped into the anatomical limits; the global orientation kept."""
+    anat = hand.to_anatomical(p)
+    anat[:, 1:, 0] = anat[:, 1:, 0] + amount
+    lim = hand.joint_limits
+    anat[:, 1:] = torch.maximum(torch.minimum(anat[:, 1:], lim[1:, :, 1]), lim[1:, :, 0])
+    out = hand.from_anatomical(anat)
+    out[:, 0] = p[:, 0]
+    return out
 
 
 def _tilt_forearm_up(energy: GraspEnergy, rows: Tensor, t: Tensor,
