@@ -118,6 +118,14 @@ dcgrasp:
     # deepest published grasp 8.8 -> 5.3 mm; BENCHMARKS.md, "Candidate pool with a table").
     # Sampling time grows with it. Accepted: integer in [1, 8].
     candidate_pool_table: 4
+    # With a support plane the pool first orders the candidates by how far hand and forearm
+    # reach below it, in steps of this: candidates within one step tie and the least deep in
+    # the object win (the refinement lifts, tilts or curls a shallow reach through the table,
+    # not a hand deep in the object). Issue 13 single-view protocol, 0.1 mm -> 1 cm: r-Dist
+    # 10.0 -> 9.7 mm, published grasps deeper than 5 mm 5 -> 3 of 72, their mean depth 1.04 ->
+    # 0.81 mm; BENCHMARKS.md, "Curled fingers instead of a lifted wrist"). Accepted: number in
+    # [0.0001, 0.1] m.
+    candidate_pool_table_step_m: 0.01
     # Which requests draw the candidate pool: 'all' (default; complete clouds too, issue 14:
     # the refined grasps held better and penetrated less) or 'support_plane' (only requests
     # with a table). Accepted: one of 'support_plane', 'all'.

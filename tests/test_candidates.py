@@ -158,6 +158,39 @@ def test_the_pool_refines_the_candidates_above_the_table_and_least_deep(pipe):
     assert src.asked == [6, 3, 3]
 
 
+def test_the_pool_ties_a_shallow_reach_through_the_table_within_one_step(pipe):
+    """Four candidates, two asked for: 0 and 1 lie in the object, 2 and 3 reach 3 mm and 8 mm
+    below the table (past min_clearance_m) but not into the object. In steps of 0.1 mm the
+    two clear, deep ones are refined; in steps of 1 cm all four tie on the table and the two
+    shallow ones win."""
+    from dcgrasp_ros.core.pipeline.candidates import pooled_candidates
+    from dcgrasp_ros.core.pipeline.scene import table_clearances
+    cloud, controls, place, t, pose = _doubled(pipe, 2, deep=0)              # (4, 3) translations
+    with torch.no_grad():
+        t[1] -= pipe.hand(t[1:2], pose[1:2], controls.shape[:1]).vertices[0].mean(0)   # 1 deep too
+    hand, rc = pipe.hand, pipe.config.refinement
+    with torch.no_grad():
+        out = hand(t, pose, torch.cat([controls.shape] * 2))
+    plane = np.array([0.0, 0.0, 1.0, 0.0])
+    low = table_clearances(out.vertices, out.joints, plane, rc.forearm_length_m, 0.0)   # (4,) m
+    plane[3] = 0.01 - float(low[:2].min())                                  # 0, 1 1 cm clear
+    for i, past in ((2, 0.003), (3, 0.008)):                                 # 2, 3 past -5 mm
+        t[i, 2] += -0.005 - past - plane[3] - float(low[i])
+    with torch.no_grad():
+        out = hand(t, pose, torch.cat([controls.shape] * 2))
+    below = -0.005 - table_clearances(out.vertices, out.joints, plane, rc.forearm_length_m, 0.0)
+    np.testing.assert_allclose(below[2:], [0.003, 0.008], atol=2e-4)
+    assert bool((below[:2] < 0).all())                                      # 0, 1 clear the table
+    src = Fixed(Candidates(t, pose, torch.cat([place.target_profile] * 2)), pipe.config)
+    on_table = replace(cloud, support_plane=plane)
+    args = (src, hand, on_table, controls, torch.Generator(), 2, -0.005, rc.forearm_length_m,
+            0.0, rc.tau_col)
+    fine = pooled_candidates(*args, table_step_m=1e-4)
+    np.testing.assert_allclose(fine.translation.numpy(), t[[0, 1]].numpy())
+    coarse = pooled_candidates(*args, table_step_m=0.01)
+    np.testing.assert_allclose(coarse.translation.numpy(), t[[2, 3]].numpy())
+
+
 def test_the_pool_of_complete_clouds_and_the_wrench_ranking(pipe):
     """scope 'all' pools without a plane too. rank 'wrench': a candidate more than 1 cm deep goes
     last, and one with no intended contact (its target profile nowhere below 1 cm: epsilon -1)

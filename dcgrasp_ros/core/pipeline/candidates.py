@@ -240,11 +240,13 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
                       generator: torch.Generator, pool: int, min_clearance_m: float,
                       forearm_length_m: float, forearm_radius_m: float, tau_col: float,
                       progress: ProgressFn | None = None, *, scope: str = 'support_plane',
-                      rank: str = 'depth', contact_target_m: float = 0.01) -> Candidates:
+                      rank: str = 'depth', contact_target_m: float = 0.01,
+                      table_step_m: float = 1e-4) -> Candidates:
     """N candidates for ``controls`` chosen from ``pool x N`` of ``source``, stable order.
 
     With ``cloud.support_plane`` (the centred frame's ``[n, d]``) first by how far hand and
-    forearm reach below it (``max(min_clearance_m - clearance, 0)``, to 0.1 mm); then,
+    forearm reach below it (``max(min_clearance_m - clearance, 0)``, in whole steps of
+    ``table_step_m``: candidates within one step tie); then,
     ``rank='depth'``, by the deepest hand vertex in the object (nearest-point signed distance to ``cloud`` of the
     vertices inside its bounding box, ``refinement.energy.vertex_depths``; depths up to
     ``tau_col``, which the refinement tolerates, tie), or ``rank='wrench'``: candidates
@@ -272,7 +274,7 @@ def pooled_candidates(source: CandidateSource, hand, cloud: ObjectCloud, control
         else:
             clear = table_clearances(out.vertices, out.joints, plane, forearm_length_m,
                                      forearm_radius_m)                        # (pool N,) m
-            below = torch.round((min_clearance_m - clear).clamp_min(0.0) * 1e4)  # 0.1 mm
+            below = torch.floor((min_clearance_m - clear).clamp_min(0.0) / table_step_m)
             below = torch.nan_to_num(below, nan=float('inf'))
         if rank == 'wrench':
             second = torch.stack([(depth > WRENCH_RANK_MAX_DEPTH_M).to(depth.dtype),

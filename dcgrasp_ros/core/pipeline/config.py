@@ -181,6 +181,13 @@ class PipelineConfig:
         distance (issue 13 single-view protocol, pool 2 -> 4: r-Dist 16.8 -> 15.3 mm, Pen 5 mm
         12.9 -> 12.0 %, deepest published grasp 8.8 -> 5.3 mm; BENCHMARKS.md, "Candidate pool
         with a table"). Sampling time grows with it.""")
+    candidate_pool_table_step_m: float = setting(0.01, low=1e-4, high=0.1, unit='m', description="""
+        With a support plane the pool first orders the candidates by how far hand and forearm
+        reach below it, in steps of this: candidates within one step tie and the least deep
+        in the object win (the refinement lifts, tilts or curls a shallow reach through the
+        table, not a hand deep in the object). Issue 13 single-view protocol, 0.1 mm -> 1 cm:
+        r-Dist 10.0 -> 9.7 mm, published grasps deeper than 5 mm 5 -> 3 of 72, their mean depth
+        1.04 -> 0.81 mm; BENCHMARKS.md, "Curled fingers instead of a lifted wrist").""")
     candidate_pool_scope: str = setting('all', choices=POOL_SCOPES, description="""
         Which requests draw the candidate pool: 'all' (default; complete clouds too, issue 14:
         the refined grasps held better and penetrated less) or 'support_plane' (only requests

@@ -359,7 +359,8 @@ class GraspPipeline:
                                  rcfg.forearm_length_m, rcfg.forearm_radius_m, rcfg.tau_col,
                                  progress, scope=self.config.candidate_pool_scope,
                                  rank=self.config.candidate_pool_rank,
-                                 contact_target_m=rcfg.contact_target_m)
+                                 contact_target_m=rcfg.contact_target_m,
+                                 table_step_m=self.config.candidate_pool_table_step_m)
         t_samp = time.perf_counter()
         res = refine(self.hand, cand.translation, cand.pose, controls.shape, cand.target_profile,
                      controls.root_distance, cloud.points, cloud.normals, config=rcfg,
