@@ -43,6 +43,39 @@ def test_orient_towards_flips_only_the_normals_facing_away():
     np.testing.assert_array_equal(nrm[0], [0.0, 0.0, 1.0])          # input unchanged
 
 
+def test_orient_towards_negates_a_reversed_oblique_normal_and_reflects_a_grazing_one():
+    """A wall seen at 35 deg from its normal whose estimate points into it is negated (a
+    reflection about the view ray would have left it 70 deg off); a normal facing away by only
+    6 deg past grazing is reflected, so its tangential part is kept."""
+    pts = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])              # ray to the sensor: -z
+    a, g = np.radians(35.0), np.radians(6.0)
+    true = np.array([np.sin(a), 0.0, -np.cos(a)])                     # faces the sensor
+    grazing = np.array([np.cos(g), 0.0, np.sin(g)])                   # cos with the ray -0.10
+    out = orient_towards(pts, np.stack([-true, grazing]), [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(out[0], true, atol=1e-12)
+    np.testing.assert_allclose(out[1], [np.cos(g), 0.0, -np.sin(g)], atol=1e-12)
+
+
+def test_a_cylinder_seen_from_above_gets_its_normals_the_right_way():
+    """The single-view protocol's can seen from 40 deg (the view whose minimum-spanning-tree
+    orientation came out reversed on part of its wall): at most 5 % of the estimated normals
+    point into the true mesh (19 % before the reversed ones were negated)."""
+    from scipy.spatial import cKDTree
+
+    from dcgrasp_ros.core.evaluation import single_view as sv
+    cfg = sv.SingleViewConfig(objects=('can',))
+    scene = sv.make_scene(cfg, 'can')
+    view = sv.view_input(cfg, scene, sv.ViewSpec(40.0))
+    req = GraspRequest(viewpoint=[0.0, 0.0, 0.0], support_plane=view.plane)
+    pts, nrm, _ = prepare_scene(view.points, None, req, 0.005, 0)
+    mesh = scene.cloud.mesh
+    surface, face = mesh.sample(50000, return_index=True)
+    _, j = cKDTree(surface).query(sv.apply(view.to_object, pts))
+    true = mesh.face_normals[face][j] @ view.to_object[:3, :3]       # in the camera frame
+    wrong = float(((nrm * true).sum(1) < 0).mean())
+    assert wrong <= 0.05, wrong
+
+
 def test_given_normals_are_kept_with_a_viewpoint():
     """A complete cloud with outward normals (its far side faces away from the sensor) is not
     turned inside out by a viewpoint."""

@@ -79,3 +79,18 @@ def test_a_slightly_deeper_certain_grasp_beats_an_uncertain_one():
     assert select_best([uncertain, far, near], 0.002) == 2
     assert select_best([uncertain, near], 0.002, table_clearance=[0.01, -0.02]) == 0
     assert select_best([uncertain, quality(penetration_uncertain=True, profile_error_m=0.0)], 0.002) == 1
+
+
+def test_a_grasp_whose_depth_bound_exceeds_5_mm_is_chosen_like_an_uncertain_one():
+    """The single-view protocol's torus from 55 deg: the grasp that looked 0.8 mm deep with a
+    7 mm bound was truly 7.2 mm deep; the one at 1.6 mm with a 1.6 mm bound (within
+    UNCERTAIN_TOLERANCE_M of extra depth beyond tau_col) is published instead. A complete
+    cloud's bound is its depth: the order by penetration is unchanged."""
+    from dcgrasp_ros.core.pipeline.selection import RISKY_BOUND_M
+    risky = quality(max_penetration_m=0.0008, penetration_bound_m=RISKY_BOUND_M + 0.002)
+    safe = quality(max_penetration_m=0.0016, penetration_bound_m=0.0016, profile_error_m=0.01)
+    assert select_best([risky, safe], 0.001) == 1
+    assert select_best([risky, quality(max_penetration_m=0.0045, penetration_bound_m=0.0045)],
+                       0.001) == 0                                     # 3.7 mm deeper: not taken
+    complete = [quality(max_penetration_m=d, penetration_bound_m=d) for d in (0.006, 0.007)]
+    assert select_best(complete, 0.001) == 0

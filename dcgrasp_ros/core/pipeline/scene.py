@@ -81,18 +81,30 @@ class Scene:
 NO_SCENE = Scene()
 
 
+REVERSED_COS = 0.2
+""":func:`orient_towards` negates a normal whose cosine with its view ray is below ``-REVERSED_COS``
+(clearly facing away) and reflects the grazing ones."""
+
+
 def orient_towards(points: np.ndarray, normals: np.ndarray, viewpoint) -> np.ndarray:
-    """``normals (P, 3)`` turned to face ``viewpoint (3,)`` (a new array): each normal facing
-    away from the sensor is reflected about the plane normal to its unit view ray ``r``,
-    ``n - 2 min(<n, r>, 0) r``. A grazing normal (noise, silhouettes) changes little and stays
-    consistent with its neighbours, a reversed one is flipped; a per-point flip instead
-    inverted its tangential part too (single-view Pen 1 cm 15.4 -> 12.5 %, 12.2 -> 10.7 % at
-    two seeds)."""
+    """``normals (P, 3)`` turned to face ``viewpoint (3,)`` (a new array). Every surface point a
+    sensor sees has its outward normal towards the sensor, so a normal clearly facing away
+    (cosine with its unit view ray ``r`` below ``-REVERSED_COS``) is negated. A grazing one
+    facing away (noise, silhouettes) is reflected about the plane normal to ``r`` instead,
+    ``n - 2 <n, r> r``: it changes little and stays consistent with its neighbours, where a
+    negation would invert its tangential part too (single-view Pen 1 cm 15.4 -> 12.5 %, 12.2 ->
+    10.7 % at two seeds, against negating every normal facing away). Reflecting the clearly
+    reversed ones too had left them pointing far off: on the single-view protocol's mug seen
+    from 55 deg, 47.5 % of the estimated normals had the wrong sign against the true mesh
+    (5.9 % now), 19.0 % on the can from 40 deg (1.8 %)."""
     nrm = np.asarray(normals, dtype=np.float64)
     ray = np.asarray(viewpoint, dtype=np.float64).reshape(3) - points            # (P, 3)
     ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)        # unit
     cos = (ray * nrm).sum(1)                                                    # (P,)
-    return nrm - 2.0 * np.minimum(cos, 0.0)[:, None] * ray                      # (P, 3) unit
+    out = nrm - 2.0 * np.minimum(cos, 0.0)[:, None] * ray                      # (P, 3) unit
+    reversed_ = cos < -REVERSED_COS
+    out[reversed_] = -nrm[reversed_]
+    return out
 
 
 def view_normals(points: np.ndarray, viewpoint) -> np.ndarray:

@@ -5,11 +5,17 @@ import math
 
 from dcgrasp_ros.core.metrics.quality import GraspQuality
 
-__all__ = ['select_best', 'UNCERTAIN_TOLERANCE_M']
+__all__ = ['select_best', 'UNCERTAIN_TOLERANCE_M', 'RISKY_BOUND_M']
 
 UNCERTAIN_TOLERANCE_M = 0.002
 """A grasp whose true depth is certain is preferred to a ``penetration_uncertain`` one that
 looks at most this much less deep in the cloud (see :func:`select_best`)."""
+RISKY_BOUND_M = 0.005
+"""For the choice (not the reported flag), a grasp whose ``penetration_bound_m`` exceeds this
+counts as uncertain too: on the single-view protocol the published grasps more than 5 mm deep
+went 1 -> 0 of 72 (the torus seen from 55 deg: plausible depth 0.8 mm, bound 7.0, true 7.2; the
+grasp published instead had a 1.6 mm bound), while the mean depth of the published grasps
+rose 0.68 -> 0.81 mm (BENCHMARKS.md, "Curled fingers instead of a lifted wrist")."""
 
 
 def select_best(metrics: list[GraspQuality], tau_col: float, table_clearance=None,
@@ -23,7 +29,9 @@ def select_best(metrics: list[GraspQuality], tau_col: float, table_clearance=Non
     error. When that grasp is uncertain, the best certain grasp is published instead if it is
     at most ``UNCERTAIN_TOLERANCE_M`` deeper beyond ``tau_col`` (on the single-view protocol an
     uncertain grasp that looked 1.4 mm deep was 5.4 mm deep, a certain one at 2.5 mm was 3.0
-    mm). With a support plane (``table_clearance (N,)`` metres, see :mod:`.scene`), grasps
+    mm). Here a single view's grasp also counts as uncertain when its conservative depth bound
+    exceeds ``RISKY_BOUND_M`` (for a complete cloud the bound is the depth itself, which the
+    penetration key already orders). With a support plane (``table_clearance (N,)`` metres, see :mod:`.scene`), grasps
     whose hand and forearm stay at least ``min_clearance_m`` above it come first; when none
     does, the one that reaches least far below it."""
     def excess(i):
@@ -44,7 +52,9 @@ def select_best(metrics: list[GraspQuality], tau_col: float, table_clearance=Non
                 err if math.isfinite(err) else math.inf, i)
 
     def uncertain(i):
-        return bool(getattr(metrics[i], 'penetration_uncertain', False))
+        bound = float(getattr(metrics[i], 'penetration_bound_m', float('nan')))
+        return (bool(getattr(metrics[i], 'penetration_uncertain', False))
+                or (math.isfinite(bound) and bound > RISKY_BOUND_M))
 
     best = min(range(len(metrics)), key=key)
     if not uncertain(best):
