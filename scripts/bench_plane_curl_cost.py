@@ -25,7 +25,8 @@ VARIANTS = {'curl off (plane_curl_rad 0)': 0.0, 'default': None}
 
 
 def requests():
-    """{name: (points, normals, request factory)} of the two ``top`` requests."""
+    """{name: (points, normals, request factory, mesh in the world, input -> world)} of the two
+    ``top`` requests."""
     from dcgrasp_ros.core.evaluation import single_view as sv
     cfg = sv.SingleViewConfig()
     out = {}
@@ -35,9 +36,11 @@ def requests():
         vi = sv.full_surface_input(scene) if view is None else sv.view_input(cfg, scene, view)
         ctrl = scene.controls['top']                                     # object frame
         ctrl = replace(ctrl, direction=np.linalg.inv(vi.to_object)[:3, :3] @ np.asarray(ctrl.direction))
+        mesh = scene.cloud.mesh.copy()
+        mesh.apply_transform(vi.to_world @ np.linalg.inv(vi.to_object))   # object -> world
         out[name] = (vi.points, vi.normals,
                      lambda seed, ctrl=ctrl, vi=vi: sv.make_request(ctrl, 8, seed, vi, (True, True)),
-                     scene.cloud.mesh, vi.to_world, vi.to_world @ np.linalg.inv(vi.to_object))
+                     mesh, vi.to_world)
     return out
 
 
@@ -49,8 +52,7 @@ def figure(path: str, results: dict, reqs: dict) -> None:
              np.array([[0, 1, 2], [0, 2, 3]]), (0.85, 0.85, 0.8))
     scenes, titles = [], []
     for (k, r), res in results.items():
-        mesh, to_world = reqs[r][3].copy(), reqs[r][4]
-        mesh.apply_transform(reqs[r][5])                # object -> world
+        *_, mesh, to_world = reqs[r]
         b = res.best_index
         scenes.append([table, (mesh.vertices, mesh.faces, (0.6, 0.6, 0.7)),
                        (apply(to_world, res.hand_vertices[b]), res.hand_faces, (0.9, 0.6, 0.4))])

@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from dcgrasp_ros.core import geometry
-from dcgrasp_ros.core.common.rotation import axis_angle_to_matrix
+from dcgrasp_ros.core.common.rotation import matrix_to_axis_angle
 from dcgrasp_ros.core.hand.model import palm_normal
-from dcgrasp_ros.core.hand.placement import place_hand
+from dcgrasp_ros.core.hand.placement import place_hand, rotation_between
 from dcgrasp_ros.core.hand.skin import SubsetSkin
 from dcgrasp_ros.core.refinement import (LOSS_NAMES, GraspEnergy, RefinementConfig,
                                          collision_vertex_ids, penetration_depth, refine,
@@ -488,14 +488,11 @@ def pointing_down(hand, height):
     ``(0, 0, height)``: (translation (1, 3), pose (1, 16, 3))."""
     beta = torch.zeros(1, 10)
     j = hand.rest_joints(beta)[0]                                       # (16, 3)
-    a = (j[4] - j[0]) / (j[4] - j[0]).norm()
-    b = torch.tensor([0.0, 0.0, -1.0], dtype=a.dtype)
-    axis = torch.linalg.cross(a, b)
-    angle = torch.atan2(axis.norm(), a @ b)
+    down = torch.tensor([[0.0, 0.0, -1.0]], dtype=j.dtype)
+    R = rotation_between((j[4] - j[0])[None], down)[0]
     pose = hand.named_pose('flat', 1).clone()
-    pose[0, 0] = axis / axis.norm() * angle
-    R = axis_angle_to_matrix(pose[:, 0])[0]
-    t = torch.tensor([0.0, 0.0, height], dtype=a.dtype) - R @ j[0]
+    pose[0, 0] = matrix_to_axis_angle(R)
+    t = torch.tensor([0.0, 0.0, height], dtype=j.dtype) - R @ j[0]
     return t[None], pose
 
 

@@ -34,6 +34,7 @@ from dcgrasp_ros.core.geometry import plane_distance
 from dcgrasp_ros.core.geometry.plane import forearm_axis, hand_forearm_clearance
 from dcgrasp_ros.core.hand.model import palm_normal
 from dcgrasp_ros.core.refinement.energy import GraspEnergy
+from dcgrasp_ros.core.refinement.optim import JointLimitProjection
 
 __all__ = ['push_out', 'lift_above_plane', 'plane_clearance', 'curled']
 
@@ -159,8 +160,7 @@ def curled(hand, p: Tensor, amount: float) -> Tensor:
     ``amount`` rad, clamped into the anatomical limits; the global orientation kept."""
     anat = hand.to_anatomical(p)
     anat[:, 1:, 0] = anat[:, 1:, 0] + amount
-    lim = hand.joint_limits
-    anat[:, 1:] = torch.maximum(torch.minimum(anat[:, 1:], lim[1:, :, 1]), lim[1:, :, 0])
+    anat[:, 1:] = JointLimitProjection(hand, anat.dtype).clamp_anatomical(anat[:, 1:])
     out = hand.from_anatomical(anat)
     out[:, 0] = p[:, 0]
     return out

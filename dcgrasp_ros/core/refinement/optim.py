@@ -105,12 +105,15 @@ class JointLimitProjection:
         self.hi = hand.joint_limits[1:, :, 1].to(dtype)
         self.frames = hand.joint_frames[1:].to(dtype)                  # (15, 3, 3)
 
+    def clamp_anatomical(self, anat: Tensor) -> Tensor:
+        """Anatomical angles ``(B, 15, 3)`` of the local joints clamped into the limits."""
+        return torch.maximum(torch.minimum(anat, self.hi), self.lo)
+
     def __call__(self, x: Tensor) -> Tensor:
         B = x.shape[0]
         local = x[:, 6:].view(B, NUM_JOINTS - 1, 3)
         anat = torch.einsum('jab,Bja->Bjb', self.frames, local)         # (B, 15, 3) anatomical
-        anat = torch.maximum(torch.minimum(anat, self.hi), self.lo)
-        local = torch.einsum('jab,Bjb->Bja', self.frames, anat)
+        local = torch.einsum('jab,Bjb->Bja', self.frames, self.clamp_anatomical(anat))
         return torch.cat([x[:, :6], local.reshape(B, -1)], 1)
 
 
