@@ -95,6 +95,11 @@ dcgrasp:
     # object); also the inlier band of support_plane 'auto' (RANSAC). Accepted: number in
     # (0.0, 0.05] m.
     support_plane_threshold_m: 0.005
+    # Single views (a viewpoint and no normals): the points are smoothed along their view rays
+    # this many times before their normals are estimated (each moved onto the least-squares
+    # plane of its 16 nearest neighbours; core.geometry.denoise_along_rays), since a depth
+    # camera's noise lies along the ray; 0: off. Accepted: integer in [0, 10].
+    view_denoise_iterations: 2
     # Single views (a viewpoint and no normals): 'mirror' adds the plausible hidden back (the
     # observed points mirrored about the object's centre plane) to the cloud the model and the
     # refinement see; 'none': the observed surface only (core.pipeline.scene). Accepted: one

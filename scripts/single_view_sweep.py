@@ -5,6 +5,7 @@ sigma-3-mm rows) and the full-surface row, every request with the table plane, 8
 scored against the full mesh by the protocol's own code (:mod:`dcgrasp_ros.core.evaluation.single_view`).
 
     python scripts/single_view_sweep.py LABEL [FIELD=VALUE ...]      # PipelineConfig / refinement.FIELD
+    python scripts/single_view_sweep.py --noise-mm 3 LABEL ...         # the views at sigma 3 mm
 
 Prints Pen 1 cm / 5 mm, F-Con, r-Dist (and per direction side), the published best grasps
 deeper than 5 mm and the deepest of them, the share of samples below the table, and writes the
@@ -40,13 +41,17 @@ def main(argv=None) -> int:
     if not argv:
         print(__doc__)
         return 2
+    noise_m = 0.0015
+    if argv[0] == '--noise-mm':
+        noise_m, argv = float(argv[1]) / 1000.0, argv[2:]
     label, sets = argv[0], argv[1:]
-    cfg = sv.SingleViewConfig(conditions=sv.default_conditions(ELEVATIONS)[:1],   # 'single view' only
+    views = tuple(sv.ViewSpec(e, noise_m) for e in ELEVATIONS)
+    cfg = sv.SingleViewConfig(conditions=(sv.Condition('single view', views),),
                               pipeline_overrides=parse_pipeline_overrides(sets) if sets else ())
     out = Path('out/sweep') / label
     t0 = time.time()
     run = run_single_view(cfg, out_dir=out, log=lambda s: None)
-    result = {'label': label, 'set': sets, 'minutes': (time.time() - t0) / 60,
+    result = {'label': label, 'set': sets, 'noise_mm': noise_m * 1000.0, 'minutes': (time.time() - t0) / 60,
               'single view': summary(run, 'single view'), 'full surface': summary(run, sv.FULL_SURFACE)}
     (out / 'sweep.json').write_text(json.dumps(result, indent=1))
     print(json.dumps(result, indent=1))

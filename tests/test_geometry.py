@@ -336,3 +336,44 @@ def test_estimate_normals_with_a_denser_support():
     assert err_support <= 1.05 * err_dense                      # the same neighbourhoods
     with pytest.raises(ValueError, match='support'):
         g.estimate_normals(dense[idx], support=dense[:500])
+
+
+def _noisy_depth_view_of_a_plane(sigma, seed=0):
+    """A tilted wall 0.5 m in front of a camera at the origin, seen as a 60 x 60 depth image
+    (rays through a grid), with Gaussian depth noise ``sigma`` along each ray: (points (P, 3),
+    unit rays (P, 3), the wall's unit normal, its offset d of <n, p> = d)."""
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.linspace(-0.08, 0.08, 60), np.linspace(-0.08, 0.08, 60))
+    ray = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    n = np.array([np.sin(0.4), 0.0, -np.cos(0.4)])                  # faces the camera, 23 deg
+    d = -0.5 * np.cos(0.4)
+    t = d / (ray @ n) + rng.normal(0.0, sigma, ray.shape[0])        # depth along the ray
+    return ray * t[:, None], ray, n, d
+
+
+def test_denoise_along_rays_moves_noisy_depths_onto_the_surface_along_their_rays():
+    """Depth noise lies along the view ray: the smoothed points stay on their own rays (the
+    pixel grid is kept) and end much closer to the true wall."""
+    pts, ray, n, d = _noisy_depth_view_of_a_plane(0.003)
+    out = g.denoise_along_rays(pts, np.zeros(3))
+    before = np.sqrt(np.mean((pts @ n - d) ** 2))
+    after = np.sqrt(np.mean((out @ n - d) ** 2))
+    assert after < 0.5 * before, (before, after)              # 2.8 -> 1.3 mm
+    np.testing.assert_allclose(out / np.linalg.norm(out, axis=1, keepdims=True), ray, atol=1e-9)
+    assert np.abs(np.linalg.norm(out - pts, axis=1)).max() <= 0.01 + 1e-12   # max_move_m
+    np.testing.assert_array_equal(g.denoise_along_rays(pts, np.zeros(3), iterations=0), pts)
+
+
+def test_denoise_along_rays_leaves_a_wire_and_refuses_bad_input():
+    """A neighbourhood that is nearly a line has no plane to move onto: a thin wire's points
+    stay where they are. A bad k or a non-finite cloud is refused, naming it."""
+    rng = np.random.default_rng(1)
+    wire = np.stack([np.linspace(-0.05, 0.05, 200), np.zeros(200), np.full(200, 0.5)], axis=1)
+    wire += rng.normal(0.0, 1e-4, wire.shape)
+    np.testing.assert_array_equal(g.denoise_along_rays(wire, np.zeros(3)), wire)
+    with pytest.raises(ValueError, match='k must be'):
+        g.denoise_along_rays(wire, np.zeros(3), k=2)
+    wire[3, 1] = np.nan
+    with pytest.raises(ValueError, match='non-finite'):
+        g.denoise_along_rays(wire, np.zeros(3))

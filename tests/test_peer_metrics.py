@@ -200,3 +200,30 @@ def test_set_reaches_the_refinement_config():
     cfg = make_pipeline_config(None, 'cpu', bench, notes=notes)
     assert (cfg.refinement.tau_col, cfg.refinement.w_col, cfg.candidate_pool) == (0.001, 40, 3)
     assert notes == []
+
+
+def test_an_object_point_counts_inside_the_hand_only_where_its_winding_number_agrees():
+    """A refined hand of the single-view protocol (the doorknob's far side from 55 deg; every
+    hand vertex outside the object) whose closest face puts one doorknob point 12 mm inside
+    the hand, where the hand's fingers press into each other: the point's winding number is 0,
+    so the benchmark's penetration does not count it (it had made the published grasp 12.3 mm
+    deep)."""
+    from dcgrasp_ros.core import geometry
+    from dcgrasp_ros.core.hand.model import load_hand_model
+    from dcgrasp_ros.core.metrics.context import ObjectContext
+    from pathlib import Path
+    data = np.load(Path(__file__).parent / 'data' / 'self_touching_hand.npz')
+    v, p = data['hand_vertices'].astype(np.float64), data['point']
+    f = load_hand_model().faces.cpu().numpy()
+    assert V.hand_distance(v, f)(p)[0][0] < -0.01                       # the closest face's sign
+    assert abs(geometry.winding_number(v, f, p)[0]) < 0.1
+    obj = ObjectContext(p, np.tile([0.0, 0.0, 1.0], (len(p), 1)))
+    depths, _ = V.object_points_in_hand(v, f, obj)
+    assert depths.size == 0
+    # points 2 mm under the hand's surface, where the winding number says inside, still count
+    n = geometry.vertex_normals(v, f)
+    inner = (v - 0.002 * n)[::10]
+    inner = inner[geometry.winding_number(v, f, inner) > 0.5]
+    assert len(inner) > 50
+    depths, _ = V.object_points_in_hand(v, f, ObjectContext(inner, np.tile([0.0, 0.0, 1.0], (len(inner), 1))))
+    assert depths.size >= 0.9 * len(inner) and np.median(depths) == pytest.approx(0.002, abs=5e-4)

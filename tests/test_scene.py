@@ -197,3 +197,30 @@ def test_a_single_view_is_refined_with_its_own_steps_and_root_weight(monkeypatch
     pipe.generate(obs, None, GraspRequest(viewpoint=camera, **req), _refine_iterations=2)
     # (the first request is preceded by the pipeline's own warm-up, a short run)
     assert seen[-3:] == [(5, 12.0, True), (3, 6.0, False), (2, 6.0, True)], seen
+
+
+def test_a_noisy_view_is_smoothed_along_its_rays_before_its_normals():
+    """The single-view protocol's can from 40 deg with sigma 3 mm of depth noise: with the
+    pipeline's two smoothing iterations its points lie much closer to the true mesh and fewer
+    of their estimated normals point into it than without (1.99 -> 0.84 mm RMS, 4.4 -> 0.8 %
+    wrong signs over the protocol's views)."""
+    from scipy.spatial import cKDTree
+
+    from dcgrasp_ros.core.evaluation import single_view as sv
+    from dcgrasp_ros.core.pipeline.config import PipelineConfig
+    cfg = sv.SingleViewConfig(objects=('can',))
+    scene = sv.make_scene(cfg, 'can')
+    view = sv.view_input(cfg, scene, sv.ViewSpec(40.0, noise_m=0.003))
+    req = GraspRequest(viewpoint=[0.0, 0.0, 0.0], support_plane=view.plane)
+    mesh = scene.cloud.mesh
+    surface, face = mesh.sample(100000, return_index=True)
+    tree = cKDTree(surface)
+    rms, wrong = [], []
+    for iterations in (0, PipelineConfig().view_denoise_iterations):
+        pts, nrm, _ = prepare_scene(view.points, None, req, 0.005, 0, 2048, iterations)
+        d, j = tree.query(sv.apply(view.to_object, pts))
+        true = mesh.face_normals[face][j] @ view.to_object[:3, :3]   # in the camera frame
+        rms.append(float(np.sqrt(np.mean(d ** 2))))
+        wrong.append(float(((nrm * true).sum(1) < 0).mean()))
+    assert rms[1] < 0.7 * rms[0], rms
+    assert wrong[1] < wrong[0], wrong

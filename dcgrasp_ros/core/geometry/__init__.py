@@ -8,6 +8,7 @@ from dcgrasp_ros.core.geometry.cloud import (
     OBJECT_EXTENT_RANGE_M,
     check_object_extent,
     clean_cloud,
+    denoise_along_rays,
     downsample,
     estimate_normals,
     farthest_point_indices,
@@ -35,7 +36,7 @@ from dcgrasp_ros.core.geometry.sdf import ObjectSDF
 __all__ = [
     'MIN_POINTS', 'nearest_neighbor', 'plane_distance', 'neighbour_plane_distance',
     'signed_distance', 'distance_profile', 'root_distance', 'clean_cloud', 'check_object_extent',
-    'COORDINATE_LIMIT_M', 'OBJECT_EXTENT_RANGE_M', 'estimate_normals',
+    'COORDINATE_LIMIT_M', 'OBJECT_EXTENT_RANGE_M', 'estimate_normals', 'denoise_along_rays',
     'farthest_point_indices', 'voxel_indices', 'downsample', 'closest_point_on_triangles',
     'winding_number', 'points_inside_mesh', 'vertex_normals', 'MeshDistance',
     'mesh_signed_distance', 'sample_surface', 'ObjectSDF',

@@ -197,15 +197,71 @@ def check_object_extent(points: ArrayLike,
     return largest
 
 
-def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
-    """Unoriented normals: the smallest-eigenvalue eigenvector of each neighbourhood
-    ``pts[nbr[i]]`` (``nbr (P, m)`` rows of ``pts``)."""
+def _pca_planes(pts: np.ndarray, nbr: np.ndarray):
+    """The least-squares plane of each neighbourhood ``pts[nbr[i]]`` (``nbr (P, m)`` rows of
+    ``pts``): ``(centroids (P, 3), unit unoriented normals (P, 3), eigenvalues (P, 3)
+    ascending)``, the normal being the smallest-eigenvalue eigenvector of the scatter."""
     neigh = pts[nbr]                                                   # (P, k, 3)
-    centred = neigh - neigh.mean(axis=1, keepdims=True)
-    cov = np.einsum('pki,pkj->pij', centred, centred)                  # (P, 3, 3)
-    _, vecs = np.linalg.eigh(cov)                                      # ascending eigenvalues
+    centroid = neigh.mean(axis=1)                                      # (P, 3)
+    centred = neigh - centroid[:, None]
+    cov = np.matmul(centred.transpose(0, 2, 1), centred)               # (P, 3, 3)
+    vals, vecs = np.linalg.eigh(cov)                                   # ascending eigenvalues
     n = vecs[:, :, 0]
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return centroid, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12), vals
+
+
+def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
+    """Unoriented normals (P, 3) of the neighbourhoods ``pts[nbr[i]]`` (:func:`_pca_planes`)."""
+    return _pca_planes(pts, nbr)[1]
+
+
+LINE_LIKE_RATIO = 0.1
+""":func:`denoise_along_rays` leaves a point whose neighbourhood is nearly a line (middle
+eigenvalue of its scatter below this fraction of the largest: a thin edge or a wire): its
+plane is not defined."""
+
+
+def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, iterations: int = 2,
+                       max_move_m: float = 0.01, min_cos: float = 0.3) -> np.ndarray:
+    """A depth view's points with their depth noise smoothed: ``points (P, 3)`` seen from
+    ``viewpoint (3,)`` -> ``(P, 3)`` float64 (a new array).
+
+    A depth camera's error lies along the view ray (the pixel fixes the ray, the depth is
+    what is noisy), so each point is moved along its own ray onto the least-squares plane of
+    its ``k`` nearest neighbours (itself included), ``iterations`` times; the pixel grid of
+    the view is kept. A point moves at most ``max_move_m`` in all; one whose ray meets the plane
+    at a grazing angle (|cos| below ``min_cos``, where the intersection is ill-conditioned)
+    or whose neighbourhood is nearly a line (``LINE_LIKE_RATIO``) stays where it is. On the
+    single-view protocol's 24 views (issue 13), two iterations took the points' RMS distance
+    to the true surface from 1.03 to 0.41 mm at sigma 1.5 mm and from 1.99 to 0.84 mm at
+    sigma 3 mm, and there the estimated normals with the wrong sign from 4.4 to 0.8 % and
+    their mean angle to the true normal from 26 to 11 deg."""
+    from scipy.spatial import cKDTree
+
+    pts = np.array(to_numpy(points, 'points'), dtype=np.float64)      # (P, 3) copy
+    if not np.isfinite(pts).all():
+        raise ValueError('points contains non-finite rows; clean it with geometry.clean_cloud first')
+    if not isinstance(k, (int, np.integer)) or k < 3:
+        raise ValueError(f'k must be an integer >= 3, got {k!r}')
+    if pts.shape[0] < MIN_POINTS:
+        raise ValueError(f'points has {pts.shape[0]} rows; denoising needs at least {MIN_POINTS}')
+    vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    ray = pts - vp                                                     # (P, 3), fixed per point
+    ray /= np.maximum(np.sqrt(_row_sq_norm(ray)), 1e-12)[:, None]
+    start, moved = pts.copy(), np.zeros(pts.shape[0])                 # offset along the ray
+    if int(iterations) <= 0:
+        return pts
+    # the neighbourhoods of the first pass serve every pass: a point moves ~ the noise along
+    # its ray, far less than the spacing of its k neighbours across the surface
+    _, nbr = cKDTree(pts).query(pts, k=int(min(k, pts.shape[0] - 1)) + 1)   # (P, k+1), self first
+    for _ in range(int(iterations)):
+        centroid, normal, vals = _pca_planes(pts, nbr)
+        cos = _row_dot(ray, normal)                                    # (P,)
+        ok = (np.abs(cos) > min_cos) & (vals[:, 1] >= LINE_LIKE_RATIO * vals[:, 2])
+        t = _row_dot(centroid - pts, normal) / np.where(ok, cos, 1.0)  # along the ray to the plane
+        moved = np.clip(moved + np.where(ok, t, 0.0), -max_move_m, max_move_m)
+        pts = start + moved[:, None] * ray
+    return pts
 
 
 def estimate_normals(points: ArrayLike, k: int = 16, *, viewpoint: Optional[ArrayLike] = None,

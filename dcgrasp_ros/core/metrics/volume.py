@@ -51,14 +51,24 @@ def object_points_in_hand(v: np.ndarray, f: np.ndarray, obj: ObjectContext,
                           hand: Optional[geometry.MeshDistance] = None):
     """Depths (m) of the object points lying inside the closed hand mesh ``v (S, 3)``,
     ``f (F, 3)``, and the hand's ``MeshDistance`` (``hand`` if given, else built only when
-    some object point lies in the hand's bounding box; None when none does)."""
+    some object point lies in the hand's bounding box; None when none does).
+
+    The depth is the distance to the closest hand face; a point counts as inside when that
+    face's sign says so and its generalised winding number (``geometry.winding_number``)
+    agrees (> 0.5). The closest face alone can be wrong where a posed hand intersects itself
+    (fingers pressed into each other or into the palm): on the single-view protocol (issue
+    13) a doorknob point with winding number 0 came out 12.3 mm "inside" a hand whose every
+    vertex was outside the object, and a can's rim points 30.5 mm."""
     pts = obj.points
     pts = pts[((pts >= v.min(0)) & (pts <= v.max(0))).all(1)]
     if not pts.shape[0]:
         return np.zeros(0), hand
     hand = hand if hand is not None else hand_distance(v, f)
     d = hand(pts)[0]
-    return -d[d < 0.0], hand
+    inside = d < 0.0
+    if inside.any():
+        inside[inside] = geometry.winding_number(v, f, pts[inside]) > 0.5
+    return -d[inside], hand
 
 
 # ---------------------------------------------------------------------- the peers' volumes

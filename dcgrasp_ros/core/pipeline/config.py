@@ -159,6 +159,11 @@ class PipelineConfig:
                                                description="""
         Support plane: points at most this high above it are the table (dropped from the
         object); also the inlier band of support_plane 'auto' (RANSAC).""")
+    view_denoise_iterations: int = setting(2, low=0, high=10, description="""
+        Single views (a viewpoint and no normals): the points are smoothed along their view
+        rays this many times before their normals are estimated (each moved onto the
+        least-squares plane of its 16 nearest neighbours; core.geometry.denoise_along_rays),
+        since a depth camera's noise lies along the ray; 0: off.""")
     view_completion: str = setting('mirror', choices=VIEW_COMPLETIONS, description="""
         Single views (a viewpoint and no normals): 'mirror' adds the plausible hidden back (the
         observed points mirrored about the object's centre plane) to the cloud the model and

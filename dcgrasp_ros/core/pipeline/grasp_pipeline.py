@@ -239,7 +239,7 @@ def request_cloud(points, normals, request: GraspRequest, config: PipelineConfig
     if request.viewpoint is not None or request.support_plane is not None:
         points, normals, scene = prepare_scene(points, normals, request,
                                                config.support_plane_threshold_m, seed,
-                                               config.max_points)
+                                               config.max_points, config.view_denoise_iterations)
         if config.view_completion == 'mirror':
             points, normals, scene = complete_view(points, normals, scene,
                                                    config.view_completion_margin_m)

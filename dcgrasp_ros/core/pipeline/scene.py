@@ -131,14 +131,16 @@ def _plane(points: np.ndarray, request, threshold_m: float, seed: int):
 
 
 def prepare_scene(points, normals, request, threshold_m: float, seed: int,
-                  max_points: int | None = None):
+                  max_points: int | None = None, denoise_iterations: int = 0):
     """``(points (P', 3), normals (P', 3) or None, Scene)``: the cleaned cloud without the
     table points; normals estimated and oriented towards the viewpoint when ``normals`` is None
     and a viewpoint is given (given normals are kept; None stays None without a viewpoint).
     With ``max_points``, a cloud whose normals are estimated here is first bounded with
     ``preprocess.presample`` (what ``prepare_cloud`` keeps of it anyway), so a camera frame
     costs the estimate of ``PRESAMPLE_FACTOR * max_points`` points, not of the whole frame.
-    ValueError when fewer than ``MIN_POINTS`` object points remain above the plane."""
+    Before the estimate the view's points are smoothed along their view rays
+    (``geometry.denoise_along_rays``, ``denoise_iterations`` times; 0: off). ValueError when
+    fewer than ``MIN_POINTS`` object points remain above the plane."""
     pts, nrm = geometry.clean_cloud(np.asarray(points, dtype=np.float64),
                                     None if normals is None
                                     else np.asarray(normals, dtype=np.float64))
@@ -158,6 +160,8 @@ def prepare_scene(points, normals, request, threshold_m: float, seed: int,
     if vp is not None and nrm is None:
         if max_points is not None:
             pts, _ = presample(pts, None, max_points)                     # (<= 2 max_points, 3)
+        if denoise_iterations > 0:
+            pts = geometry.denoise_along_rays(pts, vp, iterations=denoise_iterations)
         nrm = view_normals(pts, vp)
     scene = Scene(viewpoint=None if vp is None else np.asarray(vp, dtype=np.float64),
                   plane=plane, mode=mode, dropped_points=dropped, warnings=warnings,

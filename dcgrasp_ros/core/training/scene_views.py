@@ -56,6 +56,7 @@ def _pipeline_fields(config: PipelineConfig) -> dict:
     """The pipeline settings that shape a single view's cloud (recorded in the manifest)."""
     return {'max_points': int(config.max_points), 'view_completion': config.view_completion,
             'view_completion_margin_m': float(config.view_completion_margin_m),
+            'view_denoise_iterations': int(config.view_denoise_iterations),
             'support_plane_threshold_m': float(config.support_plane_threshold_m)}
 
 
