@@ -377,3 +377,18 @@ def test_denoise_along_rays_leaves_a_wire_and_refuses_bad_input():
     wire[3, 1] = np.nan
     with pytest.raises(ValueError, match='non-finite'):
         g.denoise_along_rays(wire, np.zeros(3))
+
+
+def test_estimate_normals_and_the_smoothing_share_one_neighbour_search():
+    """Neighbour indices passed in are used as they are: those of the points themselves give
+    the same normals and the same smoothing as the functions' own k-d tree search; a table of
+    the wrong shape is refused."""
+    pts, _, _, _ = _noisy_depth_view_of_a_plane(0.0015)
+    nbr = g.neighbour_indices(pts, 16)
+    assert nbr.shape == (pts.shape[0], 17) and (nbr[:, 0] == np.arange(pts.shape[0])).all()
+    np.testing.assert_array_equal(g.estimate_normals(pts, viewpoint=np.zeros(3), neighbours=nbr),
+                                  g.estimate_normals(pts, viewpoint=np.zeros(3)))
+    np.testing.assert_array_equal(g.denoise_along_rays(pts, np.zeros(3), neighbours=nbr),
+                                  g.denoise_along_rays(pts, np.zeros(3)))
+    with pytest.raises(ValueError, match='neighbours must have shape'):
+        g.estimate_normals(pts, neighbours=nbr[:, :5])

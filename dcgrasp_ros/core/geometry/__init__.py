@@ -12,6 +12,7 @@ from dcgrasp_ros.core.geometry.cloud import (
     downsample,
     estimate_normals,
     farthest_point_indices,
+    neighbour_indices,
     voxel_indices,
 )
 from dcgrasp_ros.core.geometry.distance import (
@@ -37,7 +38,7 @@ __all__ = [
     'MIN_POINTS', 'nearest_neighbor', 'plane_distance', 'neighbour_plane_distance',
     'signed_distance', 'distance_profile', 'root_distance', 'clean_cloud', 'check_object_extent',
     'COORDINATE_LIMIT_M', 'OBJECT_EXTENT_RANGE_M', 'estimate_normals', 'denoise_along_rays',
-    'farthest_point_indices', 'voxel_indices', 'downsample', 'closest_point_on_triangles',
+    'farthest_point_indices', 'neighbour_indices', 'voxel_indices', 'downsample', 'closest_point_on_triangles',
     'winding_number', 'points_inside_mesh', 'vertex_normals', 'MeshDistance',
     'mesh_signed_distance', 'sample_surface', 'ObjectSDF',
 ]

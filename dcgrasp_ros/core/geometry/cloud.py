@@ -221,8 +221,17 @@ eigenvalue of its scatter below this fraction of the largest: a thin edge or a w
 plane is not defined."""
 
 
+def neighbour_indices(points: np.ndarray, k: int) -> np.ndarray:
+    """``(P, min(k, P - 1) + 1)`` indices of each point's nearest points in ``points (P, 3)``,
+    itself first (scipy cKDTree): the neighbourhoods :func:`denoise_along_rays` and
+    :func:`estimate_normals` can share."""
+    from scipy.spatial import cKDTree
+    return cKDTree(points).query(points, k=int(min(k, points.shape[0] - 1)) + 1)[1]
+
+
 def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, iterations: int = 2,
-                       max_move_m: float = 0.01, min_cos: float = 0.3) -> np.ndarray:
+                       max_move_m: float = 0.01, min_cos: float = 0.3, *,
+                       neighbours: Optional[np.ndarray] = None) -> np.ndarray:
     """A depth view's points with their depth noise smoothed: ``points (P, 3)`` seen from
     ``viewpoint (3,)`` -> ``(P, 3)`` float64 (a new array).
 
@@ -231,13 +240,15 @@ def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, ite
     its ``k`` nearest neighbours (itself included), ``iterations`` times; the pixel grid of
     the view is kept. A point moves at most ``max_move_m`` in all; one whose ray meets the plane
     at a grazing angle (|cos| below ``min_cos``, where the intersection is ill-conditioned)
-    or whose neighbourhood is nearly a line (``LINE_LIKE_RATIO``) stays where it is. On the
-    single-view protocol's 24 views (issue 13), two iterations took the points' RMS distance
-    to the true surface from 1.03 to 0.41 mm at sigma 1.5 mm and from 1.99 to 0.84 mm at
+    or whose neighbourhood is nearly a line (``LINE_LIKE_RATIO``) stays where it is. The
+    neighbourhoods (``neighbours``, :func:`neighbour_indices` of ``points``, else computed)
+    serve every pass (a point moves about the noise along its ray, far less than the spacing
+    of its neighbours across the surface); each pass fits the planes to the moved points
+    (keeping the first pass's noisier normals left the test wall at 1.46 mm RMS, against 1.27
+    mm). On the single-view protocol's 24 views (issue 13), two iterations took the points'
+    RMS distance to the true surface from 1.03 to 0.41 mm at sigma 1.5 mm and from 1.99 to 0.84 mm at
     sigma 3 mm, and there the estimated normals with the wrong sign from 4.4 to 0.8 % and
     their mean angle to the true normal from 26 to 11 deg."""
-    from scipy.spatial import cKDTree
-
     pts = np.array(to_numpy(points, 'points'), dtype=np.float64)      # (P, 3) copy
     if not np.isfinite(pts).all():
         raise ValueError('points contains non-finite rows; clean it with geometry.clean_cloud first')
@@ -251,11 +262,11 @@ def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, ite
     start, moved = pts.copy(), np.zeros(pts.shape[0])                 # offset along the ray
     if int(iterations) <= 0:
         return pts
-    # the neighbourhoods of the first pass serve every pass: a point moves ~ the noise along
-    # its ray, far less than the spacing of its k neighbours across the surface
-    _, nbr = cKDTree(pts).query(pts, k=int(min(k, pts.shape[0] - 1)) + 1)   # (P, k+1), self first
+    nbr = neighbour_indices(pts, k) if neighbours is None else np.asarray(neighbours)   # (P, k+1)
+    if nbr.shape[0] != pts.shape[0]:
+        raise ValueError(f'neighbours must have one row per point ({pts.shape[0]}), got {nbr.shape[0]}')
     for _ in range(int(iterations)):
-        centroid, normal, vals = _pca_planes(pts, nbr)
+        centroid, normal, vals = _pca_planes(pts, nbr)                 # of the moved points
         cos = _row_dot(ray, normal)                                    # (P,)
         ok = (np.abs(cos) > min_cos) & (vals[:, 1] >= LINE_LIKE_RATIO * vals[:, 2])
         t = _row_dot(centroid - pts, normal) / np.where(ok, cos, 1.0)  # along the ray to the plane
@@ -265,7 +276,8 @@ def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, ite
 
 
 def estimate_normals(points: ArrayLike, k: int = 16, *, viewpoint: Optional[ArrayLike] = None,
-                     support: Optional[ArrayLike] = None) -> np.ndarray:
+                     support: Optional[ArrayLike] = None,
+                     neighbours: Optional[np.ndarray] = None) -> np.ndarray:
     """Outward unit normals for a cloud without normals.
 
     1. PCA over the ``k`` nearest neighbours (scipy cKDTree) gives unoriented normals. With
@@ -283,6 +295,8 @@ def estimate_normals(points: ArrayLike, k: int = 16, *, viewpoint: Optional[Arra
        surface the sum is 3 V / A * P > 0, also for non-convex shapes like a torus).
 
     ``points: (P, 3)`` -> ``(P, 3)`` float array of the input dtype (float32 for non-floats).
+    ``neighbours``: the ``(P, k + 1)`` neighbour indices to use instead of a k-d tree query
+    (:func:`neighbour_indices`; e.g. those of the same points before a small move).
     """
     from scipy.spatial import cKDTree
 
@@ -294,7 +308,13 @@ def estimate_normals(points: ArrayLike, k: int = 16, *, viewpoint: Optional[Arra
         raise ValueError(f'k must be an integer >= 3, got {k!r}')
     if p < MIN_POINTS:
         raise ValueError(f'points has {p} rows; estimating normals needs at least {MIN_POINTS}')
-    _, nbr = cKDTree(pts).query(pts, k=int(min(k, p - 1)) + 1)       # (P, k+1), self first
+    m = int(min(k, p - 1)) + 1
+    if neighbours is None:
+        _, nbr = cKDTree(pts).query(pts, k=m)                          # (P, k+1), self first
+    else:
+        nbr = np.asarray(neighbours)
+        if nbr.shape != (p, m):
+            raise ValueError(f'neighbours must have shape ({p}, {m}), got {nbr.shape}')
     nbr = nbr[:, 1:]
     if support is None:
         normals = _pca_normals(pts, np.concatenate([np.arange(p)[:, None], nbr], axis=1))

@@ -81,6 +81,10 @@ class Scene:
 NO_SCENE = Scene()
 
 
+NORMAL_NEIGHBOURS = 16
+"""The neighbourhood of a view's smoothing and normal estimate (``geometry.estimate_normals``'
+default k)."""
+
 REVERSED_COS = 0.2
 """:func:`orient_towards` negates a normal whose cosine with its view ray is below ``-REVERSED_COS``
 (clearly facing away) and reflects the grazing ones."""
@@ -107,11 +111,12 @@ def orient_towards(points: np.ndarray, normals: np.ndarray, viewpoint) -> np.nda
     return out
 
 
-def view_normals(points: np.ndarray, viewpoint) -> np.ndarray:
+def view_normals(points: np.ndarray, viewpoint, neighbours: np.ndarray | None = None) -> np.ndarray:
     """Normals ``(P, 3)`` float64 estimated for ``points (P, 3)`` (MST propagation, sign per
-    component towards ``viewpoint (3,)``), then :func:`orient_towards` the sensor."""
-    return orient_towards(points, geometry.estimate_normals(points, viewpoint=viewpoint),
-                          viewpoint)
+    component towards ``viewpoint (3,)``; ``neighbours`` as ``geometry.estimate_normals``),
+    then :func:`orient_towards` the sensor."""
+    return orient_towards(points, geometry.estimate_normals(points, viewpoint=viewpoint,
+                                                            neighbours=neighbours), viewpoint)
 
 
 def _plane(points: np.ndarray, request, threshold_m: float, seed: int):
@@ -160,9 +165,12 @@ def prepare_scene(points, normals, request, threshold_m: float, seed: int,
     if vp is not None and nrm is None:
         if max_points is not None:
             pts, _ = presample(pts, None, max_points)                     # (<= 2 max_points, 3)
-        if denoise_iterations > 0:
-            pts = geometry.denoise_along_rays(pts, vp, iterations=denoise_iterations)
-        nrm = view_normals(pts, vp)
+        nbr = None
+        if denoise_iterations > 0:                 # one neighbour search serves both steps
+            nbr = geometry.neighbour_indices(pts, NORMAL_NEIGHBOURS)
+            pts = geometry.denoise_along_rays(pts, vp, NORMAL_NEIGHBOURS, denoise_iterations,
+                                              neighbours=nbr)
+        nrm = view_normals(pts, vp, nbr)
     scene = Scene(viewpoint=None if vp is None else np.asarray(vp, dtype=np.float64),
                   plane=plane, mode=mode, dropped_points=dropped, warnings=warnings,
                   single_view=vp is not None and normals is None)
