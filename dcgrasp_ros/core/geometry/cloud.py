@@ -246,9 +246,9 @@ def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, ite
     of its neighbours across the surface); each pass fits the planes to the moved points
     (keeping the first pass's noisier normals left the test wall at 1.46 mm RMS, against 1.27
     mm). On the single-view protocol's 24 views (issue 13), two iterations took the points'
-    RMS distance to the true surface from 1.03 to 0.41 mm at sigma 1.5 mm and from 1.99 to 0.84 mm at
-    sigma 3 mm, and there the estimated normals with the wrong sign from 4.4 to 0.8 % and
-    their mean angle to the true normal from 26 to 11 deg."""
+    RMS distance to the true surface from 1.03 to 0.41 mm at sigma 1.5 mm and from 1.99 to
+    0.84 mm at sigma 3 mm, and there the estimated normals with the wrong sign from 4.4 to
+    0.8 % and their mean angle to the true normal from 26 to 11 deg."""
     pts = np.array(to_numpy(points, 'points'), dtype=np.float64)      # (P, 3) copy
     if not np.isfinite(pts).all():
         raise ValueError('points contains non-finite rows; clean it with geometry.clean_cloud first')
@@ -259,9 +259,9 @@ def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, ite
     vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
     ray = pts - vp                                                     # (P, 3), fixed per point
     ray /= np.maximum(np.sqrt(_row_sq_norm(ray)), 1e-12)[:, None]
-    start, moved = pts.copy(), np.zeros(pts.shape[0])                 # offset along the ray
     if int(iterations) <= 0:
         return pts
+    start, moved = pts.copy(), np.zeros(pts.shape[0])                 # offset along the ray
     nbr = neighbour_indices(pts, k) if neighbours is None else np.asarray(neighbours)   # (P, k+1)
     if nbr.shape[0] != pts.shape[0]:
         raise ValueError(f'neighbours must have one row per point ({pts.shape[0]}), got {nbr.shape[0]}')
