@@ -308,11 +308,10 @@ def estimate_normals(points: ArrayLike, k: int = 16, *, viewpoint: Optional[Arra
         raise ValueError(f'k must be an integer >= 3, got {k!r}')
     if p < MIN_POINTS:
         raise ValueError(f'points has {p} rows; estimating normals needs at least {MIN_POINTS}')
-    m = int(min(k, p - 1)) + 1
     if neighbours is None:
-        _, nbr = cKDTree(pts).query(pts, k=m)                          # (P, k+1), self first
+        nbr = neighbour_indices(pts, int(k))                          # (P, k+1), self first
     else:
-        nbr = np.asarray(neighbours)
+        nbr, m = np.asarray(neighbours), int(min(k, p - 1)) + 1
         if nbr.shape != (p, m):
             raise ValueError(f'neighbours must have shape ({p}, {m}), got {nbr.shape}')
     nbr = nbr[:, 1:]

@@ -82,8 +82,8 @@ NO_SCENE = Scene()
 
 
 NORMAL_NEIGHBOURS = 16
-"""The neighbourhood of a view's smoothing and normal estimate (``geometry.estimate_normals``'
-default k)."""
+"""The neighbourhood (k) of a view's smoothing and of its normal estimate, which share one
+neighbour search."""
 
 REVERSED_COS = 0.2
 """:func:`orient_towards` negates a normal whose cosine with its view ray is below ``-REVERSED_COS``
@@ -115,7 +115,8 @@ def view_normals(points: np.ndarray, viewpoint, neighbours: np.ndarray | None = 
     """Normals ``(P, 3)`` float64 estimated for ``points (P, 3)`` (MST propagation, sign per
     component towards ``viewpoint (3,)``; ``neighbours`` as ``geometry.estimate_normals``),
     then :func:`orient_towards` the sensor."""
-    return orient_towards(points, geometry.estimate_normals(points, viewpoint=viewpoint,
+    return orient_towards(points, geometry.estimate_normals(points, NORMAL_NEIGHBOURS,
+                                                            viewpoint=viewpoint,
                                                             neighbours=neighbours), viewpoint)
 
 
