@@ -4,7 +4,10 @@ Measures ``core.pipeline.preprocess.prepare_cloud`` (cleaning, presampling, norm
 point sampling, centring) on a 100 k and a 1 M point surface cloud of the evaluation mug (with
 normals, as the speed protocol feeds them; 1 M also without), and on an organised 480 x 640
 depth-camera frame with NaN holes and no normals (``evaluation.speed.camera_frame_cloud``);
-and the end-to-end latency of the warm pipeline on a 2,048-point cloud (8 samples, the
+step 1 of a request that carries a viewpoint (``grasp_pipeline.request_cloud``: the scene,
+smoothing and normals facing the sensor, the completed back, then ``prepare_cloud``), as the
+node's default ``viewpoint_mode: frame_origin`` sends a camera frame (the camera at the frame
+origin; the 1 M mug cloud seen from 0.5 m); and the end-to-end latency of the warm pipeline on a 2,048-point cloud (8 samples, the
 shipped model). Each tree is measured in its own process: the baseline tree ``--baseline-ref``
 (default HEAD) and the tree ``--after-ref`` (default: the working tree), both extracted with
 ``git archive``, alternating over ``--rounds`` rounds in the same run, so that their ratios are
@@ -37,6 +40,10 @@ CASES = (  # name, cloud file, with normals, repeats (after / baseline)
     ('307k organised 480x640, NaN holes, no normals', 'camera', False, (7, 3)),
     ('1M, normals given', 'mug_1m', True, (7, 3)),
     ('1M, no normals', 'mug_1m', False, (5, 1)),
+)
+VIEW_CASES = (  # name, cloud file, viewpoint, repeats (after / baseline): step 1 with a viewpoint
+    ('307k organised 480x640, no normals, viewpoint at the camera', 'camera', (0.0, 0.0, 0.0), (7, 7)),
+    ('1M, no normals, viewpoint 0.5 m away', 'mug_1m', (0.0, 0.0, -0.5), (7, 7)),
 )
 
 
@@ -89,6 +96,7 @@ def worker(folder: Path, baseline: bool, latency_repeats: int = 7) -> dict:
             times.append(time.perf_counter() - t)
         out['cases'][label] = {'preprocess_s': times, 'points_out': int(cloud.points.shape[0]),
                                'note': note}
+    out['cases'].update(view_cases(folder, baseline))
     pipe = GraspPipeline(PipelineConfig())
     pts, nrm = np.load(folder / 'small_points.npy'), np.load(folder / 'small_normals.npy')
     for label, normals in (('2048 points, normals given', nrm), ('2048 points, no normals', None)):
@@ -100,6 +108,29 @@ def worker(folder: Path, baseline: bool, latency_repeats: int = 7) -> dict:
             wall.append(time.perf_counter() - t)
             pre.append(res.timings['preprocess_s'])
         out['cases'][label] = {'total_s': wall, 'preprocess_s': pre}
+    return out
+
+
+def view_cases(folder: Path, baseline: bool) -> dict:
+    """Step 1 of a request with a viewpoint (``request_cloud``, default settings) on the
+    ``VIEW_CASES``; {} in a tree without it."""
+    import torch
+    try:
+        from dcgrasp_ros.core.pipeline.grasp_pipeline import request_cloud
+    except ImportError:
+        return {}
+    from dcgrasp_ros.core.pipeline.grasp_pipeline import GraspRequest, PipelineConfig
+    out, config = {}, PipelineConfig()
+    for label, name, viewpoint, repeats in VIEW_CASES:
+        pts = np.load(folder / f'{name}_points.npy')
+        request = GraspRequest(viewpoint=list(viewpoint))
+        request_cloud(pts, None, request, config, 0, torch.float32, torch.device('cpu'))  # warm-up
+        times = []
+        for r in range(repeats[1] if baseline else repeats[0]):
+            t = time.perf_counter()
+            cloud, _ = request_cloud(pts, None, request, config, r, torch.float32, torch.device('cpu'))
+            times.append(time.perf_counter() - t)
+        out[label] = {'preprocess_s': times, 'points_out': int(cloud.points.shape[0]), 'note': None}
     return out
 
 
@@ -155,13 +186,17 @@ def markdown(res: dict) -> str:
              f'{res["camera_nan_fraction"] * 100:.0f} % NaN pixels. Before: the tree at '
              f'`{res["baseline_commit"][:10]}`; after: {res["after_label"]}; each in its own process, '
              f'alternating over {res["rounds"]} rounds.', '',
+             'The last two rows are step 1 of a request with a viewpoint (`request_cloud`: the scene, the '
+             'smoothing along the rays, normals facing the sensor, the completed back, then `prepare_cloud`), '
+             'what the node does with a camera frame by default (`viewpoint_mode: frame_origin`); n/a: the '
+             'tree has no viewpoint path.', '',
              '| cloud | before [ms] | after [ms] | speed-up | repeats (before / after) |',
              '|---|---:|---:|---:|---:|']
-    for label, *_ in CASES:
+    for label, *_ in CASES + VIEW_CASES:
         b, a = before.get(label, {}), after.get(label, {})
-        ratio = b['preprocess_s']['median'] / a['preprocess_s']['median'] if b and a else float('nan')
-        lines.append(f'| {label} | {ms(b, "preprocess_s")} | {ms(a, "preprocess_s")} | {ratio:.1f}x | '
-                     f'{b.get("preprocess_s", {}).get("n")} / {a.get("preprocess_s", {}).get("n")} |')
+        ratio = f"{b['preprocess_s']['median'] / a['preprocess_s']['median']:.1f}x" if b and a else 'n/a'
+        lines.append(f'| {label} | {ms(b, "preprocess_s")} | {ms(a, "preprocess_s")} | {ratio} | '
+                     f'{b.get("preprocess_s", {}).get("n", 0)} / {a.get("preprocess_s", {}).get("n", 0)} |')
     lines += ['', 'End-to-end warm latency, 8 samples, the shipped model (medians of all rounds; ratio '
               'after / before; the medians of the single rounds are in the JSON):', '',
               '| cloud | before total [ms] | after total [ms] | ratio | before preprocess [ms] | after preprocess [ms] |',

@@ -277,6 +277,61 @@ def test_farthest_point_indices_match_the_definition(n, num):
     assert np.array_equal(got, _fps_reference(pts.astype(np.float32), num, 7))
 
 
+def test_farthest_point_sampling_over_its_radius_table_matches_the_definition(monkeypatch):
+    """After ``P // 16`` samples FPS updates only the points within the largest remaining
+    distance (its radius table): the samples stay those of the definition, bit for bit, on a
+    box, on a cloud where every point is there three times (zero distances), and on a dense
+    cluster beside a sparse cloud (where the bound on its pairs refuses the table)."""
+    from dcgrasp_ros.core.geometry import cloud as gc
+    built = []
+    real = gc._fps_radius_table
+    monkeypatch.setattr(gc, '_fps_radius_table',
+                        lambda *a: built.append(real(*a)) or built[-1])
+    rng = np.random.default_rng(5)
+    box, _ = box_cloud(4096, seed=2)
+    triple = np.repeat(rng.normal(size=(1400, 3)) * 0.05, 3, axis=0)
+    cluster = np.concatenate([rng.normal(size=(3000, 3)) * 1e-4, rng.normal(size=(1200, 3)) * 0.1])
+    tables = []
+    for pts, num in ((box, 2048), (triple.astype(np.float32), 2000), (cluster, 1500)):
+        built.clear()
+        got = g.farthest_point_indices(pts, num, start=11)
+        assert np.array_equal(got, _fps_reference(pts, num, 11))
+        tables.append([t is not None for t in built])
+    assert tables == [[True],                     # the box: the table from P // 16 samples on
+                      [False, True],              # triples: refused at first, used from 2 P // 16
+                      [False, False, False]]      # the cluster's pairs: refused each time
+
+
+def test_smallest_eigenpairs_sym3_agree_with_eigh():
+    """The closed-form 3 x 3 eigen solution of the normals' PCA against ``np.linalg.eigh`` on
+    neighbourhoods of a noisy box, and on the degenerate scatters (a line, an exact plane,
+    a round blob, all points equal) where it hands over to ``eigh``."""
+    from dcgrasp_ros.core.geometry.cloud import smallest_eigenpairs_sym3
+    rng = np.random.default_rng(3)
+    pts, _ = box_cloud(3000, seed=1)
+    pts = pts + rng.normal(scale=5e-4, size=pts.shape)
+    nbr = g.neighbour_indices(pts, 16)
+    neigh = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)           # (P, 17, 3)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    odd = np.zeros((4, 17, 3))
+    odd[0, :, 0] = rng.normal(size=17)                                 # a line
+    odd[1, :, :2] = rng.normal(size=(17, 2))                           # an exact plane
+    odd[2] = rng.normal(size=(17, 3))                                  # a round blob
+    odd = (odd @ rot.T) * 0.01                                         # [3]: all zero
+    neigh = np.concatenate([neigh, odd - odd.mean(axis=1, keepdims=True)])
+    cov = np.matmul(neigh.transpose(0, 2, 1), neigh)
+    vals, vec = smallest_eigenpairs_sym3(cov)
+    w, v = np.linalg.eigh(cov)
+    scale = w[:, 2:].max()
+    assert np.abs(vals - w).max() < 1e-12 * scale
+    assert np.allclose(np.linalg.norm(vec, axis=1), 1.0)
+    residual = np.einsum('pij,pj->pi', cov, vec) - vals[:, :1] * vec
+    assert np.abs(residual).max() < 1e-12 * scale                      # an eigenvector
+    plane_like = w[:, 1] > 1e-3 * w[:, 2]                              # normal defined
+    assert np.abs((vec * v[:, :, 0]).sum(axis=1))[plane_like].min() > 1.0 - 1e-12
+    assert abs(vec[-3] @ rot[:, 2]) > 1.0 - 1e-12                      # the plane's normal
+
+
 def test_clean_cloud_organised_rows_and_partial_nan():
     """(H, W, 3) input is flattened row-major; a row with any NaN is dropped, also when its
     other coordinates are finite and far (not refused: the row is not a point)."""

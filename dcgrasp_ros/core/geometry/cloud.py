@@ -205,9 +205,58 @@ def _pca_planes(pts: np.ndarray, nbr: np.ndarray):
     centroid = neigh.mean(axis=1)                                      # (P, 3)
     centred = neigh - centroid[:, None]
     cov = np.matmul(centred.transpose(0, 2, 1), centred)               # (P, 3, 3)
-    vals, vecs = np.linalg.eigh(cov)                                   # ascending eigenvalues
-    n = vecs[:, :, 0]
-    return centroid, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12), vals
+    vals, n = smallest_eigenpairs_sym3(cov)
+    return centroid, n, vals
+
+
+def smallest_eigenpairs_sym3(cov: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues ``(P, 3)`` ascending and unit eigenvectors ``(P, 3)`` of the smallest one, of
+    the symmetric positive semi-definite ``cov (P, 3, 3)`` (float64), in closed form (6x faster
+    than ``np.linalg.eigh`` on 4,096 scatters: 1.7 against 10 ms here, and a frame's step 1
+    fits three of them).
+
+    The eigenvalues come from the trigonometric solution of the characteristic cubic: with
+    ``q = tr / 3``, ``p = sqrt(|A - q I|_F^2 / 6)`` and ``B = (A - q I) / p``, they are
+    ``q + 2 p cos(acos(det(B) / 2) / 3 + 2 pi k / 3)``. The smallest is accurate to rounding
+    of the largest also where the two larger ones coincide (a flat, round neighbourhood:
+    ``det(B) / 2 = -1``, where the cosine of the smallest is stationary). Its eigenvector is the
+    longest cross product of two rows of ``A - lambda_min I`` (rank 2 there). Where that product
+    is not longer than ``SYM3_NULL_REL`` times the eigenvalue spread squared (a line-like
+    or isotropic scatter, the zero matrix: the smallest eigenvalue is nearly double, its
+    eigenvector ill-defined) the pair comes from ``np.linalg.eigh`` instead. Against
+    ``eigh`` on a camera frame's 3,980 neighbourhoods: eigenvalues within 1e-15 of the
+    largest, eigenvectors within 1e-7 rad (sign free: a plane's normal has none)."""
+    a00, a11, a22 = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
+    a01, a02, a12 = cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22
+                 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0)   # (P,)
+    ps = np.where(p > 0.0, p, 1.0)
+    half_det = 0.5 * (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+                      + a02 * (a01 * a12 - b11 * a02)) / (ps * ps * ps)
+    phi = np.arccos(np.clip(half_det, -1.0, 1.0)) / 3.0
+    high = q + 2.0 * p * np.cos(phi)
+    low = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    vals = np.stack([low, 3.0 * q - high - low, high], axis=1)         # (P, 3) ascending
+    rows = cov - low[:, None, None] * np.eye(3)                        # (P, 3, 3) rank 2
+    cand = np.stack([np.cross(rows[:, 0], rows[:, 1]), np.cross(rows[:, 0], rows[:, 2]),
+                     np.cross(rows[:, 1], rows[:, 2])], axis=1)        # (P, 3 pairs, 3)
+    sq = (cand * cand).sum(axis=2)                                     # (P, 3)
+    pick = sq.argmax(axis=1)
+    at = np.arange(cov.shape[0])
+    vec, length2 = cand[at, pick], sq[at, pick]
+    ill = ~(length2 > (SYM3_NULL_REL * (high - low) ** 2) ** 2)
+    vec /= np.sqrt(np.where(ill, 1.0, length2))[:, None]
+    if ill.any():
+        w, v = np.linalg.eigh(cov[ill])
+        vals[ill], vec[ill] = w, v[:, :, 0]
+    return vals, vec
+
+
+SYM3_NULL_REL = 1e-8
+""":func:`smallest_eigenpairs_sym3` hands a scatter to ``np.linalg.eigh`` when its rows'
+longest cross product is shorter than this times the squared eigenvalue spread."""
 
 
 def _pca_normals(pts: np.ndarray, nbr: np.ndarray) -> np.ndarray:
@@ -410,8 +459,16 @@ def farthest_point_indices(points: np.ndarray, num: int, generator=None, *,
     best = np.full(p, np.inf)
     d = np.empty(p)
     t = np.empty(p)
+    switch = p // FPS_TABLE_AFTER        # then the radius table, if it pays (module note)
+    table, switch = None, switch if p >= FPS_TABLE_MIN_POINTS and num >= 3 * switch else num
     for i in range(num):                 # numpy: no thread start-up per step on busy cores
         out[i] = cur
+        if table is not None:            # only the points within the radius can come closer
+            lo, hi = table[0][cur], table[0][cur + 1]
+            near = table[1][lo:hi]
+            best[near] = np.minimum(best[near], table[2][lo:hi])
+            cur = int(best.argmax())
+            continue
         np.subtract(x, x[cur], out=d)    # squared distance dx^2 + dy^2 + dz^2, in that order,
         np.multiply(d, d, out=d)         # on contiguous columns with scalars (4x faster than
         for col in (y, z):               # rows; a (3, P) broadcast is 1.5x slower)
@@ -420,7 +477,72 @@ def farthest_point_indices(points: np.ndarray, num: int, generator=None, *,
             np.add(d, t, out=d)
         np.minimum(best, d, out=best)
         cur = int(best.argmax())
+        if i + 1 == switch and i + 1 < num:
+            table = _fps_radius_table(x, y, z, float(best[cur]))
+            switch *= 2                  # too many pairs yet: try again later
     return out
+
+
+FPS_TABLE_AFTER = 16
+""":func:`farthest_point_indices` of ``P`` points switches to its radius table after
+``P // FPS_TABLE_AFTER`` samples (about 30 pairs per point on a surface), when ``P`` is at
+least ``FPS_TABLE_MIN_POINTS`` and at least twice as many samples remain: on a camera frame's
+3,980 points to 2,048, 50 -> 25 ms here (building the table costs about 8 of them)."""
+FPS_TABLE_MIN_POINTS = 1024
+FPS_TABLE_PAIRS = 256
+"""... and only when a bound on the table's pairs (:func:`_pairs_bound`, about 3 times the
+pairs on a surface) is at most this many per point: a bound on its memory for clustered
+clouds; else the full update goes on, and the switch is tried again at twice the samples."""
+
+
+def _pairs_bound(pts: np.ndarray, radius: float) -> int:
+    """An upper bound on the ordered pairs of ``pts (P, 3)`` (itself included) within
+    ``radius``: on a grid of that edge, two such points lie in the same or adjacent cells, so
+    the sum over cells of the count times the count of its 27-cell block bounds them."""
+    ijk = np.floor((pts - pts.min(axis=0)) / max(radius, 1e-12)).astype(np.int64) + 1
+    dims = ijk.max(axis=0) + 2                                         # a free layer around
+    keys, counts = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2],
+                             return_counts=True)                       # sorted cells
+    block = np.zeros(keys.shape[0], dtype=np.int64)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+                other = keys + (di * dims[1] + dj) * dims[2] + dk
+                at = np.minimum(np.searchsorted(keys, other), keys.shape[0] - 1)
+                block += np.where(keys[at] == other, counts[at], 0)
+    return int((counts * block).sum())
+
+
+def _fps_radius_table(x: np.ndarray, y: np.ndarray, z: np.ndarray, radius2: float):
+    """The neighbours within ``sqrt(radius2)`` (a little more) of every point of the cloud
+    with columns ``x, y, z (P,)``, with their squared distances in the arithmetic of
+    :func:`farthest_point_indices`' full update: ``(indptr (P + 1,), indices (Q,), d2 (Q,))``,
+    CSR by point, itself included. None when the table would hold more than
+    ``FPS_TABLE_PAIRS`` pairs per point.
+
+    Farthest point sampling only ever lowers the largest remaining distance, so once it is
+    ``radius2``, a later sample can only bring points within that radius of it closer: the
+    update over the table gives the same distances, and so the same samples, bit for bit, as
+    the update over the whole cloud (``tests/test_geometry.py`` compares both)."""
+    from scipy.spatial import cKDTree
+    p = x.shape[0]
+    pts = np.stack([x, y, z], axis=1)
+    radius = np.sqrt(radius2) * (1.0 + 1e-9) + 1e-15                 # rounding margin
+    if _pairs_bound(pts, radius) > FPS_TABLE_PAIRS * p:
+        return None
+    pairs = cKDTree(pts).query_pairs(radius, output_type='ndarray')  # (Q, 2), i < j
+    a, b = pairs[:, 0], pairs[:, 1]
+    half = x[b] - x[a]                                                 # (Q,) as the full update,
+    half *= half                                                       # whose (x_j - x_i)^2 is
+    for col in (y, z):                                                 # (x_i - x_j)^2 exactly
+        e = col[b] - col[a]
+        half += e * e
+    self_ = np.arange(p)
+    rows = np.concatenate([a, b, self_])
+    order = np.argsort(rows.astype(np.uint16) if p <= 65536 else rows, kind='stable')  # radix
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=p))])
+    near = np.concatenate([b, a, self_])[order]
+    return indptr, near, np.concatenate([half, half, np.zeros(p)])[order]
 
 
 def _voxel_keys(pts: np.ndarray, origin: np.ndarray, pitch: float) -> np.ndarray:
