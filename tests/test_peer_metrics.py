@@ -227,3 +227,45 @@ def test_an_object_point_counts_inside_the_hand_only_where_its_winding_number_ag
     assert len(inner) > 50
     depths, _ = V.object_points_in_hand(v, f, ObjectContext(inner, np.tile([0.0, 0.0, 1.0], (len(inner), 1))))
     assert depths.size >= 0.9 * len(inner) and np.median(depths) == pytest.approx(0.002, abs=5e-4)
+
+
+def test_the_intersection_volumes_count_only_where_the_hand_winds_round():
+    """The self-touching hand of the test above, and a 6 mm ball in the hand's false inside:
+    space whose closest hand face says "inside" (17.6 mm deep) but whose winding number is 0,
+    where the fingers press into each other (the point with most such 2 mm grid neighbours;
+    0.17 % of the hand's bounding box is so). No ball point is truly inside the hand, so all
+    three volumes are 0; by the closest face alone HALO's counted it. A ball truly under the
+    palm's surface keeps its volume."""
+    from dcgrasp_ros.core import geometry
+    from dcgrasp_ros.core.hand.model import load_hand_model
+    from pathlib import Path
+    data = np.load(Path(__file__).parent / 'data' / 'self_touching_hand.npz')
+    v = data['hand_vertices'].astype(np.float64)
+    f = load_hand_model().faces.cpu().numpy()
+    hand = V.hand_distance(v, f)
+
+    def ball(centre, radius):
+        mesh = trimesh.creation.icosphere(3, radius)
+        mesh.apply_translation(centre)
+        pts, idx = trimesh.sample.sample_surface(mesh, 2000, seed=0)
+        return M.ObjectContext(pts, mesh.face_normals[idx], mesh)
+
+    centre = np.array([0.0149, -0.0425, -0.0271])
+    d, inside = V.inside_hand(v, f, hand, centre[None])
+    assert d[0] < -0.015 and not inside[0] and geometry.winding_number(v, f, centre[None])[0] < 0.5
+    obj = ball(centre, 0.006)                                          # clear of the hand's surface
+    sd = np.full(len(v), -1.0)                                         # HALO: computed anyway
+    box = np.maximum(v.min(0), obj.bounds()[0]), np.minimum(v.max(0), obj.bounds()[1])
+    closest_face_only = V.inside_both(V.halo_grid(*box, 0.001),
+                                      [obj.signed_distance, lambda q: hand(q)[0]], 0.001)
+    assert closest_face_only > 10                                      # what HALO's had counted
+    assert V.halo_volume_cm3(v, f, obj, 0.001, hand, sd) == 0.0
+    assert V.intersection_volume_cm3(v, f, obj, 0.002, hand) == 0.0
+    assert V.grasptta_volume_cm3(v, f, obj, 0.002, hand) == 0.0
+    # a ball under the palm's surface, where the hand truly is: its volume counts
+    deep = np.array([0.0168, -0.0485, 0.0103])                         # 4 mm under the surface
+    r = 0.9 * float(abs(hand(deep[None])[0][0]))
+    assert geometry.winding_number(v, f, deep[None])[0] > 0.5 and r > 0.003
+    obj = ball(deep, r)
+    assert V.halo_volume_cm3(v, f, obj, 0.001, hand, sd) == pytest.approx(4 / 3 * np.pi * r ** 3 * 1e6, rel=0.15)
+    assert V.intersection_volume_cm3(v, f, obj, 0.001, hand) > 0.0

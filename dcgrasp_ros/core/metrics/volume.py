@@ -20,11 +20,26 @@ def hand_distance(hand_vertices, hand_faces) -> geometry.MeshDistance:
     return geometry.MeshDistance(trimesh.Trimesh(v, f, process=False), num_samples=2 * len(f))
 
 
+def inside_hand(v: np.ndarray, f: np.ndarray, hand: geometry.MeshDistance,
+                q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(d (Q,), inside (Q,) bool)`` of points ``q (Q, 3)`` and the closed hand mesh ``v, f``:
+    the distance to the closest hand face (``hand``, negative where that face says inside) and
+    whether the point is inside, which needs that face's sign and the generalised winding
+    number (``geometry.winding_number`` > 0.5) to agree. The closest face alone is wrong
+    where a posed hand's fingers press into each other (see :func:`object_points_in_hand`);
+    ``|d|`` is the distance to the hand's surface either way."""
+    d = hand(q)[0]
+    inside = d < 0.0
+    if inside.any():
+        inside[inside] = geometry.winding_number(v, f, q[inside]) > 0.5
+    return d, inside
+
+
 def intersection_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch_m: float = 0.005,
                             hand: Optional[geometry.MeshDistance] = None) -> float:
     """Voxelised intersection volume (cm^3): centres of a ``pitch_m`` grid (anchored at the
     origin) over the overlap of the two bounding boxes, inside both the object and the closed
-    hand mesh; count x pitch^3."""
+    hand mesh (:func:`inside_hand`); count x pitch^3."""
     v = checked_array(hand_vertices, 'hand_vertices').reshape(-1, 3)
     f = checked_faces(hand_faces, v.shape[0])
     ob = obj.bounds()
@@ -43,8 +58,7 @@ def intersection_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch
     if centres.shape[0] == 0:
         return 0.0
     hand = hand if hand is not None else hand_distance(v, f)
-    inside = hand(centres)[0] < 0.0                                    # inside the hand
-    return float(inside.sum() * pitch_m ** 3 * 1e6)
+    return float(inside_hand(v, f, hand, centres)[1].sum() * pitch_m ** 3 * 1e6)
 
 
 def object_points_in_hand(v: np.ndarray, f: np.ndarray, obj: ObjectContext,
@@ -64,10 +78,7 @@ def object_points_in_hand(v: np.ndarray, f: np.ndarray, obj: ObjectContext,
     if not pts.shape[0]:
         return np.zeros(0), hand
     hand = hand if hand is not None else hand_distance(v, f)
-    d = hand(pts)[0]
-    inside = d < 0.0
-    if inside.any():
-        inside[inside] = geometry.winding_number(v, f, pts[inside]) > 0.5
+    d, inside = inside_hand(v, f, hand, pts)
     return -d[inside], hand
 
 
@@ -87,8 +98,9 @@ def grasptta_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch_m: 
                         hand: Optional[geometry.MeshDistance] = None) -> float:
     """GraspTTA's intersection volume (cm^3): the object's surface voxels (pitch 5 mm,
     :func:`surface_voxel_centres`) whose centres lie inside the closed hand mesh, count x
-    pitch^3. Inside: the sign of the closest hand face (GraspTTA uses trimesh's ray test; the
-    two agree for a closed hand without self-intersections)."""
+    pitch^3. Inside: :func:`inside_hand` (GraspTTA uses trimesh's ray test; the closest face's
+    sign agrees with it for a closed hand without self-intersections, the winding number also
+    where the fingers press into each other)."""
     v = checked_array(hand_vertices, 'hand_vertices').reshape(-1, 3)
     f = checked_faces(hand_faces, v.shape[0])
     centres = surface_voxel_centres(obj, pitch_m)
@@ -96,7 +108,7 @@ def grasptta_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch_m: 
     if centres.shape[0] == 0:
         return 0.0
     hand = hand if hand is not None else hand_distance(v, f)
-    return float((hand(centres)[0] < 0.0).sum() * pitch_m ** 3 * 1e6)
+    return float(inside_hand(v, f, hand, centres)[1].sum() * pitch_m ** 3 * 1e6)
 
 
 def halo_grid(lo: np.ndarray, hi: np.ndarray, pitch_m: float) -> list:
@@ -113,7 +125,8 @@ def halo_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch_m: floa
     """HALO's intersection volume (cm^3, ``utils/intersection.py``): 0 when no hand vertex is
     inside the object (``vertex_distance (S,)``: their object signed distances, computed when
     not given); else the samples of :func:`halo_grid` at 1 mm over the overlap of the two
-    bounding boxes that are inside both the hand and the object, count x pitch^3. The grid is
+    bounding boxes that are inside both the hand (:func:`inside_hand`) and the object, count x
+    pitch^3. The grid is
     decided coarse to fine (:func:`inside_both`), which gives the same count as testing every
     sample."""
     v = checked_array(hand_vertices, 'hand_vertices').reshape(-1, 3)
@@ -127,7 +140,11 @@ def halo_volume_cm3(hand_vertices, hand_faces, obj: ObjectContext, pitch_m: floa
         return 0.0
     hand = hand if hand is not None else hand_distance(v, f)
     axes = halo_grid(lo, hi, pitch_m)
-    count = inside_both(axes, [obj.signed_distance, lambda q: hand(q)[0]], pitch_m)
+
+    def hand_signed(q: np.ndarray) -> np.ndarray:          # |d| kept: still 1-Lipschitz
+        d, inside = inside_hand(v, f, hand, q)
+        return np.where(inside, -np.abs(d), np.abs(d))
+    count = inside_both(axes, [obj.signed_distance, hand_signed], pitch_m)
     return float(count * pitch_m ** 3 * 1e6)
 
 
