@@ -300,6 +300,9 @@ def test_farthest_point_sampling_over_its_radius_table_matches_the_definition(mo
     assert tables == [[True],                     # the box: the table from P // 16 samples on
                       [False, True],              # triples: refused at first, used from 2 P // 16
                       [False, False, False]]      # the cluster's pairs: refused each time
+    copies = np.repeat(rng.normal(size=(64, 3)), 32, axis=0)        # all sampled after 64
+    assert np.array_equal(g.farthest_point_indices(copies, 1024, start=3),
+                          _fps_reference(copies, 1024, 3))
 
 
 def test_smallest_eigenpairs_sym3_agree_with_eigh():

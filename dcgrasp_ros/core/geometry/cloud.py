@@ -499,8 +499,11 @@ def _pairs_bound(pts: np.ndarray, radius: float) -> int:
     """An upper bound on the ordered pairs of ``pts (P, 3)`` (itself included) within
     ``radius``: on a grid of that edge, two such points lie in the same or adjacent cells, so
     the sum over cells of the count times the count of its 27-cell block bounds them."""
-    ijk = np.floor((pts - pts.min(axis=0)) / max(radius, 1e-12)).astype(np.int64) + 1
-    dims = ijk.max(axis=0) + 2                                         # a free layer around
+    cells = np.floor((pts - pts.min(axis=0)) / radius) + 1             # float: no overflow yet
+    dims = cells.max(axis=0) + 2                                       # a free layer around
+    if float(np.prod(dims)) > 2.0 ** 62:                               # keys would overflow
+        return np.iinfo(np.int64).max
+    ijk, dims = cells.astype(np.int64), dims.astype(np.int64)
     keys, counts = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2],
                              return_counts=True)                       # sorted cells
     block = np.zeros(keys.shape[0], dtype=np.int64)
@@ -518,7 +521,7 @@ def _fps_radius_table(x: np.ndarray, y: np.ndarray, z: np.ndarray, radius2: floa
     with columns ``x, y, z (P,)``, with their squared distances in the arithmetic of
     :func:`farthest_point_indices`' full update: ``(indptr (P + 1,), indices (Q,), d2 (Q,))``,
     CSR by point, itself included. None when the table would hold more than
-    ``FPS_TABLE_PAIRS`` pairs per point.
+    ``FPS_TABLE_PAIRS`` pairs per point, or when the radius is 0.
 
     Farthest point sampling only ever lowers the largest remaining distance, so once it is
     ``radius2``, a later sample can only bring points within that radius of it closer: the
@@ -527,7 +530,9 @@ def _fps_radius_table(x: np.ndarray, y: np.ndarray, z: np.ndarray, radius2: floa
     from scipy.spatial import cKDTree
     p = x.shape[0]
     pts = np.stack([x, y, z], axis=1)
-    radius = np.sqrt(radius2) * (1.0 + 1e-9) + 1e-15                 # rounding margin
+    if not radius2 > 0.0:                # every point sampled or a copy of one: no radius
+        return None
+    radius = np.sqrt(radius2) * (1.0 + 1e-9)                           # rounding margin
     if _pairs_bound(pts, radius) > FPS_TABLE_PAIRS * p:
         return None
     pairs = cKDTree(pts).query_pairs(radius, output_type='ndarray')  # (Q, 2), i < j
