@@ -493,6 +493,9 @@ FPS_TABLE_PAIRS = 256
 """... and only when a bound on the table's pairs (:func:`_pairs_bound`, about 3 times the
 pairs on a surface) is at most this many per point: a bound on its memory for clustered
 clouds; else the full update goes on, and the switch is tried again at twice the samples."""
+FPS_TABLE_MAX_ENTRIES = 1 << 24
+"""... and that bound at most this many entries in all (24 bytes each: a few hundred MB at
+most, about a tenth of it on a surface)."""
 
 
 def _pairs_bound(pts: np.ndarray, radius: float) -> int:
@@ -520,8 +523,9 @@ def _fps_radius_table(x: np.ndarray, y: np.ndarray, z: np.ndarray, radius2: floa
     """The neighbours within ``sqrt(radius2)`` (a little more) of every point of the cloud
     with columns ``x, y, z (P,)``, with their squared distances in the arithmetic of
     :func:`farthest_point_indices`' full update: ``(indptr (P + 1,), indices (Q,), d2 (Q,))``,
-    CSR by point, itself included. None when the table would hold more than
-    ``FPS_TABLE_PAIRS`` pairs per point, or when the radius is 0.
+    CSR by point, itself included. None when the table could hold more than
+    ``FPS_TABLE_PAIRS`` pairs per point or ``FPS_TABLE_MAX_ENTRIES`` in all, or when the radius
+    is 0.
 
     Farthest point sampling only ever lowers the largest remaining distance, so once it is
     ``radius2``, a later sample can only bring points within that radius of it closer: the
@@ -533,7 +537,7 @@ def _fps_radius_table(x: np.ndarray, y: np.ndarray, z: np.ndarray, radius2: floa
     if not radius2 > 0.0:                # every point sampled or a copy of one: no radius
         return None
     radius = np.sqrt(radius2) * (1.0 + 1e-9)                           # rounding margin
-    if _pairs_bound(pts, radius) > FPS_TABLE_PAIRS * p:
+    if _pairs_bound(pts, radius) > min(FPS_TABLE_PAIRS * p, FPS_TABLE_MAX_ENTRIES):
         return None
     pairs = cKDTree(pts).query_pairs(radius, output_type='ndarray')  # (Q, 2), i < j
     a, b = pairs[:, 0], pairs[:, 1]
