@@ -211,9 +211,9 @@ def _pca_planes(pts: np.ndarray, nbr: np.ndarray):
 
 def smallest_eigenpairs_sym3(cov: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Eigenvalues ``(P, 3)`` ascending and unit eigenvectors ``(P, 3)`` of the smallest one, of
-    the symmetric positive semi-definite ``cov (P, 3, 3)`` (float64), in closed form (6x faster
-    than ``np.linalg.eigh`` on 4,096 scatters: 1.7 against 10 ms here, and a frame's step 1
-    fits three of them).
+    the symmetric positive semi-definite ``cov (P, 3, 3)`` (float64), in closed form: 1.7 ms
+    against ``np.linalg.eigh``'s 10 ms on a camera frame's 3,980 scatters here (step 1 of a
+    frame with a viewpoint solves three such sets: two smoothing passes and the normals).
 
     The eigenvalues come from the trigonometric solution of the characteristic cubic: with
     ``q = tr / 3``, ``p = sqrt(|A - q I|_F^2 / 6)`` and ``B = (A - q I) / p``, they are
@@ -447,7 +447,9 @@ def farthest_point_indices(points: np.ndarray, num: int, generator=None, *,
                            start: int | None = None) -> np.ndarray:
     """Farthest point sampling: ``num`` indices into ``points (P, 3)``. The first index is
     ``start`` when given, else drawn from ``generator`` (index 0 when None); the rest is
-    deterministic. The one implementation of FPS in the project."""
+    deterministic. The one implementation of FPS in the project. A big enough sampling
+    updates the remaining distances over a radius table once they are small
+    (:func:`_fps_radius_table`), which gives the same samples."""
     p = points.shape[0]
     if num >= p:
         return np.arange(p)
@@ -459,7 +461,7 @@ def farthest_point_indices(points: np.ndarray, num: int, generator=None, *,
     best = np.full(p, np.inf)
     d = np.empty(p)
     t = np.empty(p)
-    switch = p // FPS_TABLE_AFTER        # then the radius table, if it pays (module note)
+    switch = p // FPS_TABLE_AFTER        # then the radius table, if it pays (FPS_TABLE_AFTER)
     table, switch = None, switch if p >= FPS_TABLE_MIN_POINTS and num >= 3 * switch else num
     for i in range(num):                 # numpy: no thread start-up per step on busy cores
         out[i] = cur
