@@ -450,3 +450,5 @@ def test_estimate_normals_and_the_smoothing_share_one_neighbour_search():
                                   g.denoise_along_rays(pts, np.zeros(3)))
     with pytest.raises(ValueError, match='neighbours must have shape'):
         g.estimate_normals(pts, neighbours=nbr[:, :5])
+    with pytest.raises(ValueError, match='neighbours must have shape'):
+        g.denoise_along_rays(pts, np.zeros(3), neighbours=nbr[:, :5])

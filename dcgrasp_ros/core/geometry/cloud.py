@@ -278,6 +278,15 @@ def neighbour_indices(points: np.ndarray, k: int) -> np.ndarray:
     return cKDTree(points).query(points, k=int(min(k, points.shape[0] - 1)) + 1)[1]
 
 
+def _checked_neighbours(neighbours, pts: np.ndarray, k: int) -> np.ndarray:
+    """A neighbour table given for ``pts (P, 3)`` and ``k``, checked to have the shape
+    :func:`neighbour_indices` gives, ``(P, min(k, P - 1) + 1)``."""
+    nbr, shape = np.asarray(neighbours), (pts.shape[0], int(min(k, pts.shape[0] - 1)) + 1)
+    if nbr.shape != shape:
+        raise ValueError(f'neighbours must have shape {shape}, got {nbr.shape}')
+    return nbr
+
+
 def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, iterations: int = 2,
                        max_move_m: float = 0.01, min_cos: float = 0.3, *,
                        neighbours: Optional[np.ndarray] = None) -> np.ndarray:
@@ -306,14 +315,12 @@ def denoise_along_rays(points: ArrayLike, viewpoint: ArrayLike, k: int = 16, ite
     if pts.shape[0] < MIN_POINTS:
         raise ValueError(f'points has {pts.shape[0]} rows; denoising needs at least {MIN_POINTS}')
     vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
-    ray = pts - vp                                                     # (P, 3), fixed per point
-    ray /= np.maximum(np.sqrt(_row_sq_norm(ray)), 1e-12)[:, None]
     if int(iterations) <= 0:
         return pts
+    ray = pts - vp                                                     # (P, 3), fixed per point
+    ray /= np.maximum(np.sqrt(_row_sq_norm(ray)), 1e-12)[:, None]
     start, moved = pts.copy(), np.zeros(pts.shape[0])                 # offset along the ray
-    nbr = neighbour_indices(pts, k) if neighbours is None else np.asarray(neighbours)   # (P, k+1)
-    if nbr.shape[0] != pts.shape[0]:
-        raise ValueError(f'neighbours must have one row per point ({pts.shape[0]}), got {nbr.shape[0]}')
+    nbr = neighbour_indices(pts, k) if neighbours is None else _checked_neighbours(neighbours, pts, k)
     for _ in range(int(iterations)):
         centroid, normal, vals = _pca_planes(pts, nbr)                 # of the moved points
         cos = _row_dot(ray, normal)                                    # (P,)
@@ -357,12 +364,8 @@ def estimate_normals(points: ArrayLike, k: int = 16, *, viewpoint: Optional[Arra
         raise ValueError(f'k must be an integer >= 3, got {k!r}')
     if p < MIN_POINTS:
         raise ValueError(f'points has {p} rows; estimating normals needs at least {MIN_POINTS}')
-    if neighbours is None:
-        nbr = neighbour_indices(pts, int(k))                          # (P, k+1), self first
-    else:
-        nbr, m = np.asarray(neighbours), int(min(k, p - 1)) + 1
-        if nbr.shape != (p, m):
-            raise ValueError(f'neighbours must have shape ({p}, {m}), got {nbr.shape}')
+    nbr = neighbour_indices(pts, int(k)) if neighbours is None else \
+        _checked_neighbours(neighbours, pts, k)                        # (P, k+1), self first
     nbr = nbr[:, 1:]
     if support is None:
         normals = _pca_normals(pts, np.concatenate([np.arange(p)[:, None], nbr], axis=1))
@@ -534,10 +537,10 @@ def _fps_radius_table(x: np.ndarray, y: np.ndarray, z: np.ndarray, radius2: floa
     update over the table gives the same distances, and so the same samples, bit for bit, as
     the update over the whole cloud (``tests/test_geometry.py`` compares both)."""
     from scipy.spatial import cKDTree
-    p = x.shape[0]
-    pts = np.stack([x, y, z], axis=1)
     if not radius2 > 0.0:                # every point sampled or a copy of one: no radius
         return None
+    p = x.shape[0]
+    pts = np.stack([x, y, z], axis=1)
     radius = np.sqrt(radius2) * (1.0 + 1e-9)                           # rounding margin
     if _pairs_bound(pts, radius) > min(FPS_TABLE_PAIRS * p, FPS_TABLE_MAX_ENTRIES):
         return None
